@@ -1,0 +1,1 @@
+"""Readers of raw recordings (ZOD through its devkit, Iseauto) and synthetic tree writers."""
