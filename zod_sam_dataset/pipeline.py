@@ -1,0 +1,131 @@
+"""One raw ZOD frame -> one dataset example (the per-frame flow of ARCHITECTURE.md).
+
+``annotate_frame`` does the geometry-independent work (prompt selection, masks, priority fusion at working
+resolution); ``render_example`` turns it into the columns of one output geometry:
+
+- ``frames-768``: short side 768, aspect kept (the released geometry). Labels nearest from the fused map,
+  image INTER_LINEAR from the full-resolution original, camera labels and LiDAR products on this grid.
+- ``frames-384``: the ``frames-768`` example squashed to 384x384, as the paper's training and statistics
+  consumed the released data: label maps and the LiDAR image nearest, the image INTER_AREA from the
+  full-resolution original, LiDAR point coordinates rescaled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .config import ZodBuildConfig
+from .fusion import fuse_masks
+from .geometry import output_size, resize_image, resize_label
+from .labels import camera_labels
+from .lidar import lidar_products
+from .predictors import MaskPredictor
+from .prompts import prompt_candidates, select_prompts
+from .sources.frame import FrameError, RawFrame
+from .taxonomy import condition_of
+
+GEOMETRIES: tuple[str, ...] = ("frames-768", "frames-384")
+
+
+@dataclass(frozen=True)
+class FrameAnnotation:
+    """Geometry-independent result of stages 1-2 and fusion for one frame.
+
+    Attributes:
+        boxes: (K, 4) float64 kept prompt boxes [x1, y1, x2, y2] in original pixels.
+        labels: (K,) int64 label ids (2..5) of the prompts.
+        scores: (K,) float32 predictor quality scores (SAM's predicted IoU).
+        fused: (h, w) uint8 priority-fused label map at working resolution.
+    """
+
+    boxes: np.ndarray
+    labels: np.ndarray
+    scores: np.ndarray
+    fused: np.ndarray
+
+
+def annotate_frame(frame: RawFrame, config: ZodBuildConfig, predictor: MaskPredictor) -> FrameAnnotation:
+    """Prompt selection, masks and priority fusion for ``frame``; raises FrameError on bad boxes."""
+    index, label_ids = prompt_candidates(frame.classes, frame.unclear, frame.artificial, config.prompts)
+    try:
+        selection = select_prompts(frame.boxes[index], label_ids, frame.image_size, config.prompts, object_ids=[str(i) for i in index])
+    except ValueError as error:
+        raise FrameError(frame.frame_id, f"bad object box: {error}") from None
+    prediction = predictor.predict(frame.image, selection.boxes)
+    fused = fuse_masks(prediction.masks, selection.labels, config.fusion.priority)
+    return FrameAnnotation(selection.boxes, selection.labels, prediction.scores.astype(np.float32), fused)
+
+
+def _prompt_records(annotation: FrameAnnotation) -> list[dict[str, Any]]:
+    return [
+        {"box": [float(v) for v in box], "label": int(label), "score": float(score)}
+        for box, label, score in zip(annotation.boxes, annotation.labels, annotation.scores)
+    ]
+
+
+def _render_768(frame: RawFrame, annotation: FrameAnnotation, config: ZodBuildConfig) -> dict[str, Any]:
+    width, height = frame.image_size
+    size = output_size(width, height, config.geometry.output_short_side)
+    sam_label = resize_label(annotation.fused, size)
+    example: dict[str, Any] = {
+        "frame_id": frame.frame_id,
+        "condition": condition_of(frame.time_of_day, frame.scraped_weather),
+        "time_of_day": frame.time_of_day,
+        "scraped_weather": frame.scraped_weather,
+        "image": resize_image(frame.image, size),
+        "sam_label": sam_label,
+        "camera_label": camera_labels(sam_label, config.camera_labels),
+        "lidar_label": None,
+        "lidar_image": None,
+        "lidar_points": None,
+        "prompts": _prompt_records(annotation),
+    }
+    if frame.lidar_points is not None:
+        try:
+            products = lidar_products(frame.lidar_points, frame.calibration, sam_label, config.lidar, frame_id=frame.frame_id)
+        except ValueError as error:
+            raise FrameError(frame.frame_id, str(error)) from None
+        example.update(lidar_label=products.label, lidar_image=products.image, lidar_points=products.points)
+    return example
+
+
+def _squash(example: dict[str, Any], frame: RawFrame, side: int) -> dict[str, Any]:
+    """The ``frames-384`` form of a ``frames-768`` example (see the module docstring)."""
+    size = (side, side)
+    squashed = dict(example)
+    squashed["image"] = resize_image(frame.image, size, area_when_shrinking=True)
+    for key in ("sam_label", "camera_label", "lidar_label", "lidar_image"):
+        if example[key] is not None:
+            squashed[key] = resize_label(example[key], size)
+    points = example["lidar_points"]
+    if points is not None:
+        height, width = example["sam_label"].shape
+        scaled = points.copy()
+        scaled[:, 0] *= np.float32(side / width)
+        scaled[:, 1] *= np.float32(side / height)
+        squashed["lidar_points"] = scaled
+    return squashed
+
+
+def render_example(frame: RawFrame, annotation: FrameAnnotation, config: ZodBuildConfig, geometry: str) -> dict[str, Any]:
+    """The dataset columns (ARCHITECTURE.md) of ``frame`` in ``geometry`` ("frames-768" or "frames-384").
+
+    Returns a dict: ``frame_id``, ``condition``, ``time_of_day``, ``scraped_weather`` (str); ``image``
+    (H, W, 3) uint8 RGB; ``sam_label``, ``camera_label`` (H, W) uint8; ``lidar_label`` (H, W) uint8,
+    ``lidar_image`` (H, W, 3) uint8 X,Y,Z and ``lidar_points`` (K, 5) float32 [u, v, x, y, z] or None
+    when the frame has no LiDAR; ``prompts`` a list of {"box", "label", "score"}.
+    """
+    if geometry not in GEOMETRIES:
+        raise ValueError(f"unknown geometry {geometry!r}; known: {', '.join(GEOMETRIES)}")
+    example = _render_768(frame, annotation, config)
+    if geometry == "frames-384":
+        example = _squash(example, frame, config.geometry.square_size)
+    return example
+
+
+def process_frame(frame: RawFrame, config: ZodBuildConfig, predictor: MaskPredictor, geometry: str) -> dict[str, Any]:
+    """``render_example(annotate_frame(...))``: one raw frame to one example of ``geometry``."""
+    return render_example(frame, annotate_frame(frame, config, predictor), config, geometry)

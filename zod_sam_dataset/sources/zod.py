@@ -1,0 +1,151 @@
+"""Read ZOD frames through the real `zod` devkit into :class:`RawFrame` objects (SPEC section 2)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..config import LidarConfig, ZodSourceConfig
+from .frame import CameraCalibration, FrameError, RawFrame
+
+
+class SourceError(ValueError):
+    """The dataset root itself cannot be read (missing or malformed index)."""
+
+
+def _devkit():
+    """Import the devkit lazily (it is heavy) and return the names the reader needs."""
+    from zod import ZodFrames
+    from zod.constants import AnnotationProject, Anonymization, Camera, Lidar
+
+    return ZodFrames, AnnotationProject, Anonymization, Camera, Lidar
+
+
+class ZodSource:
+    """ZOD Frames read through ``zod.ZodFrames``.
+
+    Args:
+        root: the dataset root (holding ``trainval-frames-<version>.json``).
+        config: which index version and anonymisation to read.
+        lidar: LiDAR aggregation settings; None reads no LiDAR at all.
+    """
+
+    def __init__(self, root: str | Path, config: ZodSourceConfig = ZodSourceConfig(), lidar: LidarConfig | None = None):
+        ZodFrames, *_ = _devkit()
+        self.root = Path(root)
+        self.config = config
+        self.lidar = lidar
+        index = self.root / f"trainval-frames-{config.version}.json"
+        if not index.is_file():
+            raise SourceError(f"no ZOD index {index} (is --zod-root right, and --version {config.version}?)")
+        try:
+            self._frames = ZodFrames(str(self.root), version=config.version, mp=False)
+        except Exception as error:  # the devkit raises KeyError/JSONDecodeError/TypeError on bad indexes
+            raise SourceError(f"cannot read ZOD index {index}: {type(error).__name__}: {error}") from None
+
+    def frame_ids(self) -> list[str]:
+        """Sorted 6-digit ids of the index (train and val, blacklisted frames excluded)."""
+        return sorted(self._frames.get_all_ids())
+
+    def read(self, frame_id: str, *, with_lidar: bool = True) -> RawFrame:
+        """Read one frame; raises :class:`FrameError` naming the frame and the file at fault."""
+        _, AnnotationProject, Anonymization, Camera, Lidar = _devkit()
+        if frame_id not in self._frames.get_all_infos():
+            raise FrameError(frame_id, "frame id is not in the ZOD index", str(self.root / f"trainval-frames-{self.config.version}.json"))
+        frame = self._frames[frame_id]
+        info = frame.info
+        files: list[str] = []
+
+        anonymization = Anonymization.BLUR if self.config.anonymization == "blur" else Anonymization.DNAT
+        try:
+            camera_frame = info.get_key_camera_frame(Camera.FRONT, anonymization=anonymization)
+        except Exception as error:
+            raise FrameError(frame_id, f"no key front-camera frame ({error})") from None
+        image = self._guarded(frame_id, camera_frame.filepath, "camera image", camera_frame.read, files)
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise FrameError(frame_id, f"camera image must be 8-bit RGB, got shape {image.shape} {image.dtype}", camera_frame.filepath)
+
+        if not frame.is_annotated(AnnotationProject.OBJECT_DETECTION):
+            raise FrameError(frame_id, "frame has no object_detection annotation")
+        annotation_path = info.annotations[AnnotationProject.OBJECT_DETECTION].filepath
+        objects = self._guarded(
+            frame_id, annotation_path, "object annotations", lambda: frame.get_annotation(AnnotationProject.OBJECT_DETECTION), files
+        )
+        metadata = self._guarded(frame_id, info.metadata_path, "metadata", lambda: frame.metadata, files)
+        calibration = self._guarded(frame_id, info.calibration_path, "calibration", lambda: _calibration(frame, Camera, Lidar), files)
+
+        boxes = np.array([[o.box2d.xmin, o.box2d.ymin, o.box2d.xmax, o.box2d.ymax] for o in objects], dtype=np.float64)
+        lidar_points, lidar_error = None, None
+        if with_lidar and self.lidar is not None:
+            lidar_points, lidar_error = self._read_lidar(frame, files)
+
+        return RawFrame(
+            frame_id=frame_id,
+            image=image,
+            boxes=boxes.reshape(-1, 4),
+            classes=tuple(o.name for o in objects),
+            unclear=np.array([bool(o.unclear) for o in objects], dtype=bool),
+            artificial=np.array([o.artificial is True or o.artificial == "True" for o in objects], dtype=bool),
+            time_of_day=str(metadata.time_of_day),
+            scraped_weather=str(metadata.scraped_weather),
+            calibration=calibration,
+            lidar_points=lidar_points,
+            lidar_error=lidar_error,
+            input_files=tuple(files),
+        )
+
+    def _relative(self, path: str) -> str:
+        return Path(os.path.relpath(path, self.root)).as_posix()
+
+    def _guarded(self, frame_id: str, path: str, what: str, read, files: list[str]):
+        """Run ``read()``; turn any failure into a FrameError naming ``path``; record the file as read."""
+        if not os.path.isfile(path):
+            raise FrameError(frame_id, f"missing {what} file", path)
+        try:
+            value = read()
+        except Exception as error:
+            raise FrameError(frame_id, f"unreadable {what}: {type(error).__name__}: {error}", path) from None
+        files.append(self._relative(path))
+        return value
+
+    def _read_lidar(self, frame, files: list[str]) -> tuple[np.ndarray | None, str | None]:
+        """Aggregated sweeps as (M, 3) float32 in the LiDAR frame, or (None, reason) when on_missing='empty'."""
+        lidar = self.lidar
+        frame_id = frame.info.id
+        sweeps = frame.get_lidar_frames(lidar.num_before, lidar.num_after)
+        paths = [s.filepath for s in sweeps] + [frame.info.ego_motion_path]
+        try:
+            missing = [p for p in paths if not os.path.isfile(p)]
+            if not sweeps or missing:
+                raise FrameError(frame_id, "missing LiDAR sweep or ego-motion file", missing[0] if missing else None)
+            try:
+                data = frame.get_aggregated_lidar(num_before=lidar.num_before, num_after=lidar.num_after)
+            except Exception as error:
+                raise FrameError(frame_id, f"unreadable LiDAR sweeps: {type(error).__name__}: {error}", paths[0]) from None
+        except FrameError as error:
+            if lidar.on_missing == "empty":
+                return None, str(error)
+            raise
+        files.extend(self._relative(p) for p in paths)
+        return np.ascontiguousarray(data.points, dtype=np.float32).reshape(-1, 3), None
+
+
+def _calibration(frame, Camera, Lidar) -> CameraCalibration:
+    """Our calibration record from the devkit's (intrinsics: first three columns of a 3x3 or 3x4 matrix)."""
+    camera = frame.calibration.cameras[Camera.FRONT]
+    lidar = frame.calibration.lidars[Lidar.VELODYNE]
+    intrinsics = np.asarray(camera.intrinsics, dtype=np.float64)
+    if intrinsics.ndim == 2 and intrinsics.shape[0] == 3 and intrinsics.shape[1] >= 3:
+        intrinsics = intrinsics[:, :3]
+    width, height = (int(v) for v in np.asarray(camera.image_dimensions).reshape(-1)[:2])
+    hfov, vfov = (float(v) for v in np.asarray(camera.field_of_view).reshape(-1)[:2])
+    return CameraCalibration(
+        intrinsics=intrinsics,
+        distortion=np.asarray(camera.distortion, dtype=np.float64).reshape(-1),
+        extrinsics=np.asarray(camera.extrinsics.transform, dtype=np.float64),
+        lidar_extrinsics=np.asarray(lidar.extrinsics.transform, dtype=np.float64),
+        image_size=(width, height),
+        field_of_view=(hfov, vfov),
+    )
