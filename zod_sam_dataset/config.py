@@ -82,6 +82,9 @@ class PredictorConfig(StrictModel):
     device: str = "cpu"
     autocast: Literal["none", "fp16", "bf16"] = Field("none", description="mixed precision, CUDA only")
     grabcut_iterations: int = Field(3, ge=1)
+    grabcut_roi_margin: float = Field(
+        0.5, ge=0.0, description="GrabCut runs on the box grown by this fraction of its longer side per edge"
+    )
 
 
 class GeometryConfig(StrictModel):
