@@ -1,0 +1,149 @@
+"""Loading SAM checkpoints safely, with errors that say what is wrong with the file.
+
+The model is built from the ``segment_anything`` registry without weights, and the user's
+checkpoint is read with ``torch.load(..., weights_only=True)`` (no arbitrary unpickling). Before the
+real model is built, the checkpoint's tensor shapes are compared with the requested architecture
+(built on the ``meta`` device, which allocates nothing), so a vit_b file given as vit_h fails fast
+with a message naming the type it looks like.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import torch
+from segment_anything import sam_model_registry
+from segment_anything.modeling import Sam
+
+#: Builders of randomly initialised SAM models by type name (``builder() -> Sam``).
+SAM_BUILDERS: Mapping[str, Callable[[], Sam]] = {
+    name: sam_model_registry[name] for name in ("vit_h", "vit_l", "vit_b")
+}
+
+_HASH_CHUNK_BYTES = 1 << 20
+
+
+class CheckpointError(ValueError):
+    """A SAM checkpoint is unusable: corrupt, of another model type, or failing its sha256 check."""
+
+
+class CheckpointNotFoundError(CheckpointError, FileNotFoundError):
+    """No checkpoint file was given, or the file does not exist."""
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex sha256 digest of a file, read in chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for chunk in iter(lambda: handle.read(_HASH_CHUNK_BYTES), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def read_state_dict(path: str | Path, sha256: str | None = None) -> dict[str, torch.Tensor]:
+    """Read a SAM state dict from ``path`` on the CPU with ``weights_only=True``.
+
+    Args:
+        path: the ``.pth`` file.
+        sha256: expected hex digest; checked before the file is unpickled when given.
+
+    Raises:
+        CheckpointNotFoundError: the file does not exist.
+        CheckpointError: the digest differs, or the file is truncated, corrupt or not a mapping of
+            parameter names to tensors.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointNotFoundError(f"SAM checkpoint {path} does not exist")
+    if sha256 is not None:
+        actual = file_sha256(path)
+        if actual.lower() != sha256.strip().lower():
+            raise CheckpointError(f"SAM checkpoint {path} has sha256 {actual}, expected {sha256}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises RuntimeError, UnpicklingError, EOFError, ... for bad files
+        raise CheckpointError(
+            f"SAM checkpoint {path} cannot be read (truncated or corrupt?): {type(error).__name__}: {error}"
+        ) from error
+    if not isinstance(state, Mapping) or not all(
+        isinstance(key, str) and isinstance(value, torch.Tensor) for key, value in state.items()
+    ):
+        raise CheckpointError(f"SAM checkpoint {path} is not a state dict (a mapping of names to tensors)")
+    return dict(state)
+
+
+def state_dict_shapes(state: Mapping[str, torch.Tensor]) -> dict[str, tuple[int, ...]]:
+    """Parameter name -> shape of a state dict."""
+    return {key: tuple(value.shape) for key, value in state.items()}
+
+
+def architecture_shapes(builder: Callable[[], Sam]) -> dict[str, tuple[int, ...]]:
+    """State-dict shapes of the model ``builder`` makes, built on the meta device (no memory)."""
+    with torch.device("meta"):
+        model = builder()
+    return state_dict_shapes(model.state_dict())
+
+
+def identify_model_type(
+    shapes: Mapping[str, tuple[int, ...]], builders: Mapping[str, Callable[[], Sam]] = SAM_BUILDERS
+) -> str | None:
+    """The name of the first architecture in ``builders`` whose state dict has exactly ``shapes``."""
+    for name, builder in builders.items():
+        if architecture_shapes(builder) == dict(shapes):
+            return name
+    return None
+
+
+def describe_mismatch(found: Mapping[str, tuple[int, ...]], expected: Mapping[str, tuple[int, ...]]) -> str:
+    """A short human-readable difference between two state-dict shape tables."""
+    missing = sorted(set(expected) - set(found))
+    unexpected = sorted(set(found) - set(expected))
+    reshaped = sorted(key for key in set(found) & set(expected) if found[key] != expected[key])
+    parts = []
+    if missing:
+        parts.append(f"{len(missing)} missing keys (first {missing[0]})")
+    if unexpected:
+        parts.append(f"{len(unexpected)} unexpected keys (first {unexpected[0]})")
+    if reshaped:
+        key = reshaped[0]
+        parts.append(f"{len(reshaped)} shape mismatches (first {key}: {found[key]} vs {expected[key]})")
+    return "; ".join(parts)
+
+
+def load_sam(
+    path: str | Path,
+    model_type: str,
+    *,
+    sha256: str | None = None,
+    builders: Mapping[str, Callable[[], Sam]] = SAM_BUILDERS,
+) -> Sam:
+    """Build a SAM of ``model_type`` and load the checkpoint at ``path`` into it (on the CPU, eval mode).
+
+    Args:
+        path: the ``.pth`` state dict (e.g. ``sam_vit_h_4b8939.pth``).
+        model_type: a key of ``builders`` (``vit_h``, ``vit_l``, ``vit_b``).
+        sha256: expected hex digest of the file, checked when given.
+        builders: architectures by name; tests add small ones.
+
+    Raises:
+        CheckpointNotFoundError: the file does not exist.
+        CheckpointError: unknown type, bad digest, unreadable file, or a checkpoint of another
+            architecture (the message names the type it looks like, when it is one of ``builders``).
+    """
+    if model_type not in builders:
+        raise CheckpointError(f"unknown SAM model type {model_type!r}; known: {', '.join(builders)}")
+    state = read_state_dict(path, sha256)
+    found = state_dict_shapes(state)
+    expected = architecture_shapes(builders[model_type])
+    if found != expected:
+        looks_like = identify_model_type(found, builders)
+        guess = f"it looks like a {looks_like} checkpoint" if looks_like else "it matches no known SAM type"
+        raise CheckpointError(
+            f"SAM checkpoint {path} does not fit model type {model_type}: {guess} "
+            f"({describe_mismatch(found, expected)})"
+        )
+    model = builders[model_type]()
+    model.load_state_dict(state)
+    return model.eval()

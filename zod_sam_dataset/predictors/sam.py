@@ -1,0 +1,127 @@
+"""The ``sam`` backend: Segment Anything with batched box prompts (SPEC section 4).
+
+One ``SamPredictor.set_image`` per frame on the working-resolution image, then all boxes go through
+``SamPredictor.predict_torch`` in chunks of ``batch_size`` with ``multimask_output=False``. Boxes are
+transformed exactly as ``SamPredictor.predict`` does (numpy ``apply_boxes`` in float64, then float32),
+and masks are the upscaled logits thresholded at ``mask_threshold``, so the masks equal those of the
+reference's per-box ``predict`` loop whatever the batch size. The score is SAM's predicted IoU.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Mapping
+
+import numpy as np
+import torch
+from segment_anything import SamPredictor
+from segment_anything.modeling import Sam
+
+from ..config import PredictorConfig
+from .base import MaskPrediction, empty_prediction, to_working_frame
+from .checkpoints import SAM_BUILDERS, CheckpointNotFoundError, load_sam
+
+#: Boxes per ``predict_torch`` call that measured fastest on a CPU (benchmarks/bench_sam_decoding.py).
+CPU_BATCH_SIZE = 8
+_AUTOCAST_DTYPES = {"fp16": torch.float16, "bf16": torch.bfloat16}
+
+
+def recommended_batch_size(device: str | torch.device) -> int:
+    """Boxes per ``predict_torch`` call for ``device``.
+
+    CPU decoding is limited by memory traffic of the upscaled logits, so small chunks win there
+    (:data:`CPU_BATCH_SIZE`); on accelerators the config default (64, SPEC section 4) is used.
+    """
+    if torch.device(device).type == "cpu":
+        return CPU_BATCH_SIZE
+    return PredictorConfig.model_fields["batch_size"].default
+
+
+class SamMaskPredictor:
+    """SAM masks for box prompts, batched, identical to the per-box ``SamPredictor.predict`` loop.
+
+    Build it with :meth:`from_checkpoint` (the user's weights) or :meth:`from_model` (a ready model).
+    """
+
+    def __init__(self, sam: Sam, config: PredictorConfig):
+        self.config = config
+        self.device = torch.device(config.device)
+        self.sam_predictor = SamPredictor(sam.to(self.device).eval())
+
+    @classmethod
+    def from_model(cls, sam: Sam, config: PredictorConfig) -> "SamMaskPredictor":
+        """Wrap a ready ``Sam`` module (moved to ``config.device``)."""
+        return cls(sam, config)
+
+    @classmethod
+    def from_checkpoint(
+        cls,
+        config: PredictorConfig,
+        *,
+        model_type: str | None = None,
+        builders: Mapping[str, Callable[[], Sam]] = SAM_BUILDERS,
+    ) -> "SamMaskPredictor":
+        """Load ``config.sam_checkpoint`` into a ``config.sam_model`` (or ``model_type``) SAM.
+
+        Raises:
+            CheckpointNotFoundError: no checkpoint configured, or the file is missing.
+            CheckpointError: bad sha256, unreadable file, or a checkpoint of another model type.
+        """
+        if config.sam_checkpoint is None:
+            raise CheckpointNotFoundError(
+                "predictor.sam_checkpoint is not set: the sam backend needs a checkpoint file "
+                "(e.g. sam_vit_h_4b8939.pth); the grabcut and box backends need none"
+            )
+        sam = load_sam(
+            config.sam_checkpoint,
+            model_type or config.sam_model,
+            sha256=config.sam_checkpoint_sha256,
+            builders=builders,
+        )
+        return cls(sam, config)
+
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        if self.device.type != "cuda" or self.config.autocast == "none":
+            return contextlib.nullcontext()
+        return torch.autocast(device_type="cuda", dtype=_AUTOCAST_DTYPES[self.config.autocast])
+
+    def prompt_boxes(self, boxes: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
+        """Working-pixel boxes in SAM's input frame, transformed as ``SamPredictor.predict`` does.
+
+        Args:
+            boxes: (N, 4) float64 [x1, y1, x2, y2] in working pixels.
+            size: (w, h) of the working image.
+
+        Returns:
+            (N, 4) float32 tensor on the model's device.
+        """
+        transformed = self.sam_predictor.transform.apply_boxes(boxes, (size[1], size[0]))
+        return torch.as_tensor(transformed, dtype=torch.float, device=self.device)
+
+    @torch.no_grad()
+    def predict(self, image: np.ndarray, boxes: np.ndarray) -> MaskPrediction:
+        """SAM masks for ``boxes``.
+
+        Args:
+            image: (H, W, 3) uint8 RGB at full resolution.
+            boxes: (N, 4) float64 [x1, y1, x2, y2] in original pixels.
+
+        Returns:
+            (N, h, w) bool masks at the working resolution (logits > ``mask_threshold``) and (N,)
+            float32 predicted IoU scores.
+        """
+        frame = to_working_frame(image, boxes, self.config.working_long_side)
+        if len(frame.boxes) == 0:
+            return empty_prediction(frame.size)
+        prompts = self.prompt_boxes(frame.boxes, frame.size)
+        masks, scores = [], []
+        with self._autocast():
+            self.sam_predictor.set_image(frame.image)
+            for start in range(0, len(prompts), self.config.batch_size):
+                logits, iou, _ = self.sam_predictor.predict_torch(
+                    None, None, boxes=prompts[start : start + self.config.batch_size],
+                    multimask_output=False, return_logits=True,
+                )
+                masks.append((logits[:, 0] > self.config.mask_threshold).cpu().numpy())
+                scores.append(iou[:, 0].float().cpu().numpy())
+        return MaskPrediction(masks=np.concatenate(masks), scores=np.concatenate(scores))
