@@ -1,0 +1,378 @@
+"""Pretrained-weights records, a registry grouped per model, and safe, checksummed loading.
+
+torchvision-style: a :class:`Weights` record says where a file lives (a URL or a Hugging Face Hub
+file pinned to a revision), its sha256 and what it was trained for (:class:`WeightsMeta`). The
+registry groups records per model entry point (``"clft_hybrid"``, ...). No weights are published
+yet, so every group starts empty; :func:`register_weights` adds records (tests register local
+``file://`` ones).
+
+Loading never executes pickled code: ``.safetensors`` files go through ``safetensors.torch``,
+``.pth``/``.pt`` files through ``torch.load(weights_only=True)``. The sha256 is checked on every load
+when it is known (always for registry weights, cached files included), before the file is parsed.
+Nothing is downloaded unless a registered name is asked for.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import re
+import urllib.error
+import urllib.parse
+import zipfile
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+import torch
+from torch import nn
+
+SAFETENSORS_SUFFIXES = (".safetensors",)
+TORCH_SUFFIXES = (".pth", ".pt", ".bin", ".ckpt")
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+_ERROR_EXAMPLES = 5  # how many offending keys an error message names
+
+
+class WeightsError(RuntimeError):
+    """A weights file or name cannot be used; the message names the file or name and the reason."""
+
+
+class UnknownWeightsError(WeightsError):
+    """A ``weights=`` value is neither a registered name of that model nor an existing file."""
+
+
+class ChecksumError(WeightsError):
+    """A file's sha256 differs from the expected one (corrupt download, edited or wrong file)."""
+
+
+class CorruptWeightsError(WeightsError):
+    """A file cannot be parsed as safetensors / a weights-only torch file (e.g. truncated)."""
+
+
+class UnsafeCheckpointError(WeightsError):
+    """A pickled file references Python objects outside the weights-only allowlist."""
+
+
+class StateDictMismatchError(WeightsError):
+    """A state dict does not fit the model: missing or unexpected keys, or shape mismatches."""
+
+
+@dataclass(frozen=True)
+class HubFile:
+    """A file on the Hugging Face Hub, pinned to a revision (a commit hash or tag)."""
+
+    repo_id: str
+    filename: str
+    revision: str
+
+
+@dataclass(frozen=True)
+class Transforms:
+    """Input transforms the weights were trained with: square resize and per-channel normalisation."""
+
+    size: int
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+    lidar_mean: tuple[float, float, float] | None = None
+    lidar_std: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class WeightsMeta:
+    """What a weights file holds and how it was made.
+
+    ``metrics`` maps a metric name (e.g. ``"test/day_fair/mIoU"``) to its measured value; it stays
+    empty until a measured evaluation exists.
+    """
+
+    classes: tuple[str, ...]
+    mode: str
+    dataset: str
+    dataset_revision: str
+    license: str
+    num_params: int
+    transforms: Transforms
+    metrics: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "metrics", MappingProxyType(dict(self.metrics)))
+
+
+@dataclass(frozen=True)
+class Weights:
+    """One published weights file: exactly one of ``url`` or ``hf``, its sha256 and its meta."""
+
+    name: str
+    sha256: str
+    meta: WeightsMeta
+    url: str | None = None
+    hf: HubFile | None = None
+
+    def __post_init__(self) -> None:
+        if (self.url is None) == (self.hf is None):
+            raise ValueError(f"weights {self.name!r}: give exactly one of url or hf")
+        if not _SHA256.fullmatch(self.sha256):
+            raise ValueError(f"weights {self.name!r}: sha256 must be 64 lower-case hex digits, got {self.sha256!r}")
+
+    @property
+    def filename(self) -> str:
+        """Base name of the file (its suffix selects the loader)."""
+        if self.hf is not None:
+            return Path(self.hf.filename).name
+        return Path(urllib.parse.urlparse(self.url).path).name
+
+
+#: model entry-point name -> weights name -> record. Every group is empty until weights are published.
+WEIGHTS_REGISTRY: dict[str, dict[str, Weights]] = {}
+
+
+def register_weights(model: str, weights: Weights) -> None:
+    """Add ``weights`` to ``model``'s group; names are unique across all models."""
+    for group, entries in WEIGHTS_REGISTRY.items():
+        if weights.name in entries:
+            raise ValueError(f"weights name {weights.name!r} is already registered for model {group!r}")
+    WEIGHTS_REGISTRY.setdefault(model, {})[weights.name] = weights
+
+
+def unregister_weights(name: str) -> None:
+    """Remove the record called ``name`` (raises :class:`UnknownWeightsError` if absent)."""
+    for entries in WEIGHTS_REGISTRY.values():
+        if name in entries:
+            del entries[name]
+            return
+    raise UnknownWeightsError(f"no registered weights called {name!r}")
+
+
+def list_weights(model: str) -> tuple[Weights, ...]:
+    """The records registered for ``model`` (empty while none are published)."""
+    return tuple(WEIGHTS_REGISTRY.get(model, {}).values())
+
+
+def find_weights(name: str) -> tuple[str, Weights] | None:
+    """``(model, record)`` of the registered weights called ``name``, or None."""
+    for model, entries in WEIGHTS_REGISTRY.items():
+        if name in entries:
+            return model, entries[name]
+    return None
+
+
+def resolve_weights(weights: Weights | str | os.PathLike | None, *, model: str) -> Weights | Path | None:
+    """Interpret a ``weights=`` argument of ``model``'s entry point.
+
+    None -> None (random initialisation); a :class:`Weights` record or a registered name of this
+    model -> the record; an existing file -> its path. Anything else raises
+    :class:`UnknownWeightsError` listing the names registered for ``model``.
+    """
+    if weights is None or isinstance(weights, Weights):
+        return weights
+    if isinstance(weights, str):
+        found = find_weights(weights)
+        if found is not None:
+            owner, record = found
+            if owner != model:
+                raise UnknownWeightsError(f"weights {weights!r} belong to model {owner!r}, not {model!r}")
+            return record
+    path = Path(weights).expanduser()
+    if path.is_file():
+        return path
+    known = ", ".join(w.name for w in list_weights(model)) or "none published yet"
+    raise UnknownWeightsError(
+        f"weights={str(weights)!r} for model {model!r} is neither a registered name (known: {known}) nor an existing file"
+    )
+
+
+def sha256_of_file(path: str | os.PathLike) -> str:
+    """Hex sha256 digest of a file, read in 1 MiB chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for chunk in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def verify_sha256(path: str | os.PathLike, expected_sha256: str) -> None:
+    """Raise :class:`ChecksumError` unless the file's sha256 equals ``expected_sha256``."""
+    actual = sha256_of_file(path)
+    if actual != expected_sha256.lower():
+        raise ChecksumError(
+            f"sha256 mismatch for {path}: expected {expected_sha256}, got {actual} "
+            "(corrupt or wrong file; delete it if it is a cached download)"
+        )
+
+
+def torch_load_weights_only(path: str | os.PathLike, *, allowed_globals: Iterable = ()) -> object:
+    """``torch.load(path, weights_only=True)`` on CPU with clear errors.
+
+    ``allowed_globals`` extends torch's weights-only allowlist for this call only (objects or
+    ``(object, "module.name")`` pairs, see ``torch.serialization.safe_globals``). A file that needs
+    any other global raises :class:`UnsafeCheckpointError` naming them; an unreadable file
+    (truncated, not a torch file) raises :class:`CorruptWeightsError`.
+    """
+    try:
+        with torch.serialization.safe_globals(list(allowed_globals)):
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        unsafe = _unsafe_globals(path)
+        if unsafe:
+            raise UnsafeCheckpointError(
+                f"{path} references Python objects outside the weights-only allowlist: {', '.join(unsafe)}; "
+                "refusing to unpickle it"
+            ) from None
+        raise CorruptWeightsError(f"{path} is not a readable torch file: {error}") from None
+    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError) as error:
+        raise CorruptWeightsError(f"{path} is not a readable torch file (truncated or corrupt?): {error}") from None
+
+
+def _unsafe_globals(path: str | os.PathLike) -> list[str]:
+    try:
+        return list(torch.serialization.get_unsafe_globals_in_checkpoint(path))
+    except Exception:  # unreadable file: the caller reports it as corrupt
+        return []
+
+
+def load_state_dict_file(path: str | os.PathLike, expected_sha256: str | None) -> dict[str, torch.Tensor]:
+    """Read a state dict (name -> CPU tensor) from a ``.safetensors`` or ``.pth``/``.pt`` file.
+
+    ``expected_sha256`` is checked first when given (always for registry weights); None skips the
+    check for a user's own file. Raises :class:`WeightsError` subclasses: a missing file, a wrong
+    hash (:class:`ChecksumError`), an unparsable/truncated file (:class:`CorruptWeightsError`), or a
+    file that is not a flat mapping of tensors (e.g. a training checkpoint: use
+    ``convert.convert_reference_checkpoint``).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise WeightsError(f"weights file {path} does not exist")
+    if expected_sha256 is not None:
+        verify_sha256(path, expected_sha256)
+    suffix = path.suffix.lower()
+    if suffix in SAFETENSORS_SUFFIXES:
+        state_dict = _load_safetensors(path)
+    elif suffix in TORCH_SUFFIXES:
+        state_dict = torch_load_weights_only(path)
+    else:
+        raise WeightsError(
+            f"weights file {path}: unknown suffix {path.suffix!r}; expected one of "
+            f"{', '.join(SAFETENSORS_SUFFIXES + TORCH_SUFFIXES)}"
+        )
+    return _as_tensor_mapping(state_dict, path)
+
+
+def _load_safetensors(path: Path) -> dict[str, torch.Tensor]:
+    from safetensors.torch import load_file
+
+    try:
+        return load_file(str(path), device="cpu")
+    except Exception as error:  # safetensors raises its own SafetensorError / OSError
+        raise CorruptWeightsError(f"{path} is not a readable safetensors file (truncated or corrupt?): {error}") from None
+
+
+def _as_tensor_mapping(obj: object, path: Path) -> dict[str, torch.Tensor]:
+    if isinstance(obj, Mapping) and "model_state_dict" in obj:
+        raise WeightsError(
+            f"{path} is a training checkpoint (it holds 'model_state_dict'); convert it first with "
+            "convert_reference_checkpoint(...) from the model zoo"
+        )
+    if not isinstance(obj, Mapping) or not all(isinstance(k, str) and torch.is_tensor(v) for k, v in obj.items()):
+        raise WeightsError(f"{path} does not hold a state dict (a mapping of names to tensors)")
+    return dict(obj)
+
+
+def check_state_dict(model: nn.Module, state_dict: Mapping[str, torch.Tensor], *, source: str) -> None:
+    """Raise :class:`StateDictMismatchError` unless ``state_dict`` has exactly ``model``'s keys and shapes.
+
+    The message names up to five missing keys, unexpected keys and shape mismatches each, and
+    ``source`` (the file or weights name).
+    """
+    expected = model.state_dict()
+    missing = [k for k in expected if k not in state_dict]
+    unexpected = [k for k in state_dict if k not in expected]
+    mismatched = [
+        f"{k}: file {tuple(state_dict[k].shape)} vs model {tuple(v.shape)}"
+        for k, v in expected.items()
+        if k in state_dict and tuple(state_dict[k].shape) != tuple(v.shape)
+    ]
+    problems = [
+        _describe(label, items)
+        for label, items in (("missing keys", missing), ("unexpected keys", unexpected), ("shape mismatches", mismatched))
+        if items
+    ]
+    if problems:
+        raise StateDictMismatchError(
+            f"state dict from {source} does not fit {type(model).__name__} (another architecture, mode or "
+            f"class count?): {'; '.join(problems)}"
+        )
+
+
+def _describe(label: str, items: list[str]) -> str:
+    shown = ", ".join(items[:_ERROR_EXAMPLES])
+    more = f" and {len(items) - _ERROR_EXAMPLES} more" if len(items) > _ERROR_EXAMPLES else ""
+    return f"{len(items)} {label} ({shown}{more})"
+
+
+def load_checked_state_dict(model: nn.Module, state_dict: Mapping[str, torch.Tensor], *, source: str) -> nn.Module:
+    """:func:`check_state_dict`, then ``model.load_state_dict(strict=True)``; returns ``model``."""
+    check_state_dict(model, state_dict, source=source)
+    model.load_state_dict(state_dict, strict=True)
+    return model
+
+
+def download_weights(weights: Weights, *, cache_dir: str | os.PathLike | None = None, progress: bool = True) -> Path:
+    """Local path of ``weights``' file, downloading it once into the cache.
+
+    URLs go through ``torch.hub.download_url_to_file`` into ``<torch.hub.get_dir()>/checkpoints``
+    (or ``cache_dir``); a download whose hash does not match is discarded. Hub files go through
+    ``huggingface_hub.hf_hub_download`` at the pinned revision. The caller still verifies the
+    sha256 of the returned file on every load.
+    """
+    if weights.hf is not None:
+        from huggingface_hub import hf_hub_download
+
+        try:
+            return Path(
+                hf_hub_download(
+                    weights.hf.repo_id, weights.hf.filename, revision=weights.hf.revision, cache_dir=cache_dir
+                )
+            )
+        except Exception as error:  # network, authentication, missing revision or file
+            raise WeightsError(
+                f"cannot download weights {weights.name!r} from the Hub ({weights.hf.repo_id}@{weights.hf.revision}, "
+                f"{weights.hf.filename}): {error}"
+            ) from None
+    directory = Path(cache_dir) if cache_dir is not None else Path(torch.hub.get_dir()) / "checkpoints"
+    destination = directory / weights.filename
+    if not destination.exists():
+        directory.mkdir(parents=True, exist_ok=True)
+        try:
+            torch.hub.download_url_to_file(weights.url, str(destination), hash_prefix=weights.sha256, progress=progress)
+        except RuntimeError as error:  # raised by torch.hub for a hash mismatch
+            raise ChecksumError(f"download of weights {weights.name!r} from {weights.url} failed its check: {error}") from None
+        except (urllib.error.URLError, OSError) as error:
+            raise WeightsError(f"cannot download weights {weights.name!r} from {weights.url}: {error}") from None
+    return destination
+
+
+def load_weights(
+    model: nn.Module,
+    weights: Weights | str | os.PathLike | None,
+    *,
+    model_name: str,
+    sha256: str | None = None,
+    progress: bool = True,
+) -> Weights | None:
+    """Load ``weights`` (a record, a registered name, a file path or None) into ``model`` in place.
+
+    Registered weights are downloaded on first use and their sha256 is verified on every load; a
+    file path is verified against ``sha256`` when given. Returns the record (None for a path or for
+    None, which leaves the random initialisation).
+    """
+    resolved = resolve_weights(weights, model=model_name)
+    if resolved is None:
+        return None
+    if isinstance(resolved, Weights):
+        path, expected, source = download_weights(resolved, progress=progress), resolved.sha256, resolved.name
+    else:
+        path, expected, source = resolved, sha256, str(resolved)
+    load_checked_state_dict(model, load_state_dict_file(path, expected), source=source)
+    return resolved if isinstance(resolved, Weights) else None
