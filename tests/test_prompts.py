@@ -1,0 +1,277 @@
+"""Stage 1 prompt selection against a plain-Python reading of SPEC section 3, on random scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from zod_sam_dataset import taxonomy
+from zod_sam_dataset.config import PromptConfig
+from zod_sam_dataset.prompts import PromptSelection, prompt_candidates, select_prompts
+
+OBJECT_IDS = [taxonomy.label_id(name) for name in taxonomy.OBJECT_CLASSES]
+
+
+# --------------------------------------------------------------------------------------------
+# Reference: SPEC section 3 step by step, in plain Python, one box at a time.
+# --------------------------------------------------------------------------------------------
+def reference_select(boxes, labels, image_size, config):
+    """List of (box tuple, label, founder row), in the SPEC output order."""
+    width, height = image_size
+    survivors = []
+    for row, ((x1, y1, x2, y2), label) in enumerate(zip(boxes, labels)):
+        x1, y1, x2, y2 = max(x1, 0.0), max(y1, 0.0), min(x2, float(width)), min(y2, float(height))
+        w, h = x2 - x1, y2 - y1
+        smallest = config.min_size[taxonomy.LABEL_NAMES[label]]
+        if w < smallest or h < smallest:
+            continue
+        if w > config.max_size_fraction * width or h > config.max_size_fraction * height:
+            continue
+        aspect = 0.0 if min(w, h) == 0 else max(w, h) / min(w, h)
+        if aspect > config.max_aspect:
+            continue
+        survivors.append(((x1, y1, x2, y2), label, row))
+
+    def area(box):
+        return (box[2] - box[0]) * (box[3] - box[1])
+
+    def iou(a, b):
+        inter = max(min(a[2], b[2]) - max(a[0], b[0]), 0.0) * max(min(a[3], b[3]) - max(a[1], b[1]), 0.0)
+        union = area(a) + area(b) - inter
+        return inter / union if union > 0 else 0.0
+
+    class_order = []
+    for _, label, _ in survivors:
+        if label not in class_order:
+            class_order.append(label)
+    result = []
+    for label in class_order:
+        members = [s for s in survivors if s[1] == label]
+        members = sorted(members, key=lambda s: -area(s[0]))  # sorted() is stable
+        kept = []  # [box, founder]
+        for box, _, row in members:
+            for entry in kept:
+                if iou(box, entry[0]) > config.dedup_iou:
+                    old = entry[0]
+                    entry[0] = (min(old[0], box[0]), min(old[1], box[1]), max(old[2], box[2]), max(old[3], box[3]))
+                    break
+            else:
+                kept.append([box, row])
+        result += [(box, label, row) for box, row in kept]
+    if len(result) > config.top_k:
+        result = sorted(result, key=lambda r: -area(r[0]))[: config.top_k]
+    return result
+
+
+def assert_matches_reference(boxes, labels, image_size, config):
+    selection = select_prompts(np.array(boxes, dtype=np.float64).reshape(-1, 4), np.array(labels), image_size, config)
+    expected = reference_select([tuple(map(float, b)) for b in boxes], list(labels), image_size, config)
+    assert selection.boxes.dtype == np.float64 and selection.labels.dtype == np.int64
+    assert selection.boxes.shape == (len(expected), 4)
+    assert selection.boxes.tolist() == [list(box) for box, _, _ in expected]
+    assert selection.labels.tolist() == [label for _, label, _ in expected]
+    assert selection.index.tolist() == [row for _, _, row in expected]
+
+
+# --------------------------------------------------------------------------------------------
+# Strategies
+# --------------------------------------------------------------------------------------------
+configs = st.builds(
+    lambda vehicle, other, fraction, aspect, iou, top_k: PromptConfig(
+        min_size={"vehicle": vehicle, "sign": other, "cyclist": other, "pedestrian": other},
+        max_size_fraction=fraction,
+        max_aspect=aspect,
+        dedup_iou=iou,
+        top_k=top_k,
+    ),
+    vehicle=st.sampled_from([0.0, 3.0, 30.0]),
+    other=st.sampled_from([0.0, 2.0, 15.0]),
+    fraction=st.sampled_from([0.4, 0.7, 1.0]),
+    aspect=st.sampled_from([1.0, 2.5, 8.0]),
+    iou=st.sampled_from([0.0, 0.1, 0.3, 0.5, 1.0]),
+    top_k=st.sampled_from([1, 7, 40, 75, 1000]),
+)
+
+
+@st.composite
+def small_scenes(draw):
+    """Explicit boxes on a coarse grid: many ties, duplicates, degenerate and out-of-image boxes."""
+    width, height = draw(st.sampled_from([(40, 30), (100, 60), (3848, 2168)]))
+    step = max(width, height) / 20
+    coordinate = st.integers(-3, 23).map(lambda v: v * step)
+    pool = draw(
+        st.lists(st.tuples(coordinate, coordinate, coordinate, coordinate, st.sampled_from(OBJECT_IDS)), min_size=1, max_size=12)
+    )
+    picks = draw(st.lists(st.integers(0, len(pool) - 1), max_size=60))
+    rows = [pool[i] for i in picks]
+    return [r[:4] for r in rows], [r[4] for r in rows], (width, height)
+
+
+@st.composite
+def dense_scenes(draw):
+    """Hundreds of overlapping boxes from a seeded generator (clusters, duplicates, tiny boxes, area ties)."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    count = draw(st.integers(100, 400))
+    width, height = 3848, 2168
+    centres = rng.uniform([-200, -200], [width + 200, height + 200], size=(rng.integers(1, 15), 2))
+    centre = centres[rng.integers(0, len(centres), count)] + rng.normal(0, 80, (count, 2))
+    size = rng.choice([10.0, 16.0, 32.0, 64.0, 128.0, 400.0, 1000.0], (count, 1)) * rng.choice([1.0, 1.5, 3.0], (count, 2))
+    size[rng.random(count) < 0.1] = 0.0
+    boxes = np.round(np.concatenate([centre - size / 2, centre + size / 2], axis=1))
+    repeats = rng.random(count) < 0.2
+    boxes[repeats] = boxes[rng.integers(0, count, repeats.sum())]
+    labels = rng.choice(OBJECT_IDS, count, p=[0.5, 0.2, 0.1, 0.2])
+    return boxes.tolist(), labels.tolist(), (width, height)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scene=small_scenes(), config=configs)
+def test_agrees_with_reference_on_small_scenes(scene, config):
+    boxes, labels, image_size = scene
+    assert_matches_reference(boxes, labels, image_size, config)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scene=dense_scenes(), config=configs)
+def test_agrees_with_reference_on_dense_scenes(scene, config):
+    boxes, labels, image_size = scene
+    assert_matches_reference(boxes, labels, image_size, config)
+
+
+@settings(max_examples=20, deadline=None)
+@given(scene=dense_scenes())
+def test_agrees_with_reference_with_spec_defaults(scene):
+    boxes, labels, image_size = scene
+    assert_matches_reference(boxes, labels, image_size, PromptConfig())
+
+
+# --------------------------------------------------------------------------------------------
+# Hand-checked cases of each rule
+# --------------------------------------------------------------------------------------------
+W, H = 3848, 2168
+VEHICLE, SIGN, CYCLIST, PEDESTRIAN = OBJECT_IDS
+
+
+def select(boxes, labels, config=None):
+    return select_prompts(np.array(boxes, dtype=float), np.array(labels), (W, H), config or PromptConfig())
+
+
+def test_clipping_and_size_rules():
+    selection = select(
+        [
+            [-50, -20, 100, 80],  # clipped to 0,0,100,80: kept
+            [3800, 2100, 3900, 2200],  # clipped to 48x68 (area 3264): kept
+            [0, 0, 29, 100],  # vehicle narrower than 30: dropped
+            [500, 500, 515, 515],  # sign of exactly 15: kept
+            [600, 600, 614, 700],  # sign 14 wide: dropped
+            [0, 0, 0.4 * W + 1, 100],  # wider than 0.4 W: dropped
+            [1000, 1000, 1300, 1036],  # aspect 300/36 = 8.33: dropped
+            [1000, 1200, 1240, 1230],  # aspect 8 exactly: kept
+            [5000, 100, 5100, 200],  # entirely right of the image: negative width, dropped
+        ],
+        [VEHICLE, VEHICLE, VEHICLE, SIGN, SIGN, VEHICLE, VEHICLE, VEHICLE, VEHICLE],
+    )
+    # vehicles sorted by area (8000, 7200, 3264), then the sign block
+    assert selection.boxes.tolist() == [[0, 0, 100, 80], [1000, 1200, 1240, 1230], [3800, 2100, 3848, 2168], [500, 500, 515, 515]]
+    assert selection.labels.tolist() == [VEHICLE, VEHICLE, VEHICLE, SIGN]
+    assert selection.index.tolist() == [0, 7, 1, 3]
+
+
+def test_dedup_merges_into_first_match_and_keeps_class_blocks():
+    selection = select(
+        [
+            [100, 100, 200, 200],  # sign, area 10000
+            [0, 0, 100, 100],  # vehicle
+            [110, 110, 210, 210],  # sign, IoU 0.68 with the first: merged into it
+            [100, 100, 200, 200],  # vehicle touching the other one at a corner: IoU 0, kept
+            [1000, 1000, 1050, 1050],  # sign, separate
+            [200, 100, 300, 200],  # sign, IoU 1000/21100 with the merged box: kept
+        ],
+        [SIGN, VEHICLE, SIGN, VEHICLE, SIGN, SIGN],
+    )
+    assert selection.labels.tolist() == [SIGN, SIGN, SIGN, VEHICLE, VEHICLE]
+    assert selection.boxes.tolist() == [
+        [100, 100, 210, 210],
+        [200, 100, 300, 200],
+        [1000, 1000, 1050, 1050],
+        [0, 0, 100, 100],
+        [100, 100, 200, 200],
+    ]
+    assert selection.index.tolist() == [0, 5, 4, 1, 3]
+
+
+def test_same_box_of_two_classes_is_not_merged():
+    selection = select([[0, 0, 100, 100], [0, 0, 100, 100]], [VEHICLE, PEDESTRIAN])
+    assert selection.labels.tolist() == [VEHICLE, PEDESTRIAN]
+
+
+def test_top_k_keeps_largest_stably():
+    boxes = [[i * 50, 0, i * 50 + 40, 40 + (i % 3) * 10] for i in range(10)]
+    selection = select(boxes, [CYCLIST] * 10, PromptConfig(top_k=4))
+    areas = [(b[2] - b[0]) * (b[3] - b[1]) for b in boxes]
+    expected = sorted(range(10), key=lambda i: -areas[i])[:4]
+    assert selection.index.tolist() == expected == [2, 5, 8, 1]
+
+
+def test_empty_input_gives_empty_selection():
+    selection = select_prompts(np.zeros((0, 4)), np.zeros(0, dtype=int), (W, H), PromptConfig())
+    assert isinstance(selection, PromptSelection) and len(selection) == 0
+    assert selection.boxes.shape == (0, 4) and selection.boxes.dtype == np.float64
+    assert selection.labels.dtype == np.int64
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_coordinates_name_the_object(bad):
+    boxes = np.array([[0, 0, 50, 50], [10, 10, bad, 60]], dtype=float)
+    with pytest.raises(ValueError, match=r"object 1 \(uuid-b\).*non-finite"):
+        select_prompts(boxes, np.array([VEHICLE, SIGN]), (W, H), PromptConfig(), object_ids=["uuid-a", "uuid-b"])
+    with pytest.raises(ValueError, match=r"object 1 has a non-finite"):
+        select_prompts(boxes, np.array([VEHICLE, SIGN]), (W, H), PromptConfig())
+
+
+def test_bad_shapes_and_labels_are_rejected():
+    with pytest.raises(ValueError, match="shape"):
+        select_prompts(np.zeros((2, 3)), np.array([2, 2]), (W, H), PromptConfig())
+    with pytest.raises(ValueError, match="2 boxes but 1 label"):
+        select_prompts(np.zeros((2, 4)), np.array([2]), (W, H), PromptConfig())
+    with pytest.raises(ValueError, match="object 0 .*label id 1"):
+        select_prompts(np.zeros((1, 4)), np.array([1]), (W, H), PromptConfig())
+
+
+# --------------------------------------------------------------------------------------------
+# Candidates
+# --------------------------------------------------------------------------------------------
+CLASSES = ["Vehicle", "Animal", "Pedestrian", "Inconclusive", "TrafficSignal", "VulnerableVehicle", "PoleObject"]
+UNCLEAR = np.array([False, False, True, True, False, False, False])
+ARTIFICIAL = np.array([False, False, False, False, True, False, True])
+
+
+def test_candidates_default_prompts_unclear_and_artificial():
+    index, labels = prompt_candidates(CLASSES, UNCLEAR, ARTIFICIAL, PromptConfig())
+    assert index.dtype == np.int64 and labels.dtype == np.int64
+    assert index.tolist() == [0, 2, 4, 5, 6]
+    assert labels.tolist() == [VEHICLE, PEDESTRIAN, SIGN, CYCLIST, SIGN]
+
+
+def test_candidates_skip_switches():
+    index, _ = prompt_candidates(CLASSES, UNCLEAR, ARTIFICIAL, PromptConfig(skip_unclear=True))
+    assert index.tolist() == [0, 4, 5, 6]
+    index, _ = prompt_candidates(CLASSES, UNCLEAR, ARTIFICIAL, PromptConfig(skip_artificial=True))
+    assert index.tolist() == [0, 2, 5]
+
+
+def test_inconclusive_counts_as_unclear_even_when_mapped():
+    config = PromptConfig(class_map={"Inconclusive": "vehicle", "Vehicle": "vehicle"}, skip_unclear=True)
+    index, _ = prompt_candidates(["Inconclusive", "Vehicle"], np.array([False, False]), np.array([False, False]), config)
+    assert index.tolist() == [1]
+    index, labels = prompt_candidates(
+        ["Inconclusive", "Vehicle"], np.array([False, False]), np.array([False, False]), config.model_copy(update={"skip_unclear": False})
+    )
+    assert index.tolist() == [0, 1] and labels.tolist() == [VEHICLE, VEHICLE]
+
+
+def test_candidates_reject_mismatched_lengths():
+    with pytest.raises(ValueError, match="one entry per object"):
+        prompt_candidates(["Vehicle"], np.array([False, True]), np.array([False]), PromptConfig())
