@@ -1,0 +1,169 @@
+"""Frame lists and train/validation/test splits (SPEC section 10, "splits").
+
+Two ways to split a frame set:
+
+- the curated lists shipped in ``zod_sam_dataset/data/zod_curated/`` (the published ZOD-SAM split:
+  ``train.txt``, ``validation.txt`` and one ``test_<condition>.txt`` per condition);
+- :func:`stratified_split`, a seeded splitter for any other frame set, stratified by condition and by
+  the rarest object class a frame contains, so that every condition and every rare class lands in every
+  split in proportion to the fractions.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+SPLITS: tuple[str, ...] = ("train", "validation", "test")
+
+_FRAME_ID = re.compile(r"^\d{6}$")
+
+
+class FrameListError(ValueError):
+    """A frame list file is missing or malformed; the message names the file and the line."""
+
+
+def parse_frame_list(text: str, origin: str) -> list[str]:
+    """Frame ids of a frame list text: one 6-digit id a line; blank lines and ``#`` comments skipped.
+
+    Returns the ids in file order; raises :class:`FrameListError` naming ``origin`` and the line of a
+    malformed or duplicated id.
+    """
+    ids: list[str] = []
+    seen: set[str] = set()
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        if not _FRAME_ID.match(line):
+            raise FrameListError(f"{origin}:{number}: {line!r} is not a 6-digit ZOD frame id")
+        if line in seen:
+            raise FrameListError(f"{origin}:{number}: frame id {line} is listed twice")
+        seen.add(line)
+        ids.append(line)
+    return ids
+
+
+def read_frame_list(path: str | Path) -> list[str]:
+    """Frame ids of the frame list file at ``path`` (see :func:`parse_frame_list`)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as error:
+        raise FrameListError(f"cannot read frame list {path}: {error.strerror or error}") from None
+    return parse_frame_list(text, str(path))
+
+
+def curated_splits() -> dict[str, str]:
+    """The shipped ZOD-SAM split: frame id -> ``train`` | ``validation`` | ``test``.
+
+    Test frames come from the per-condition ``test_<condition>.txt`` lists.
+    """
+    folder = resources.files("zod_sam_dataset") / "data" / "zod_curated"
+    assignment: dict[str, str] = {}
+    for entry in sorted(folder.iterdir(), key=lambda e: e.name):
+        name = entry.name
+        if not name.endswith(".txt") or name == "all.txt":
+            continue
+        split = "test" if name.startswith("test_") else name[: -len(".txt")]
+        if split not in SPLITS:
+            continue
+        for frame_id in parse_frame_list(entry.read_text(encoding="utf-8"), f"zod_curated/{name}"):
+            if assignment.setdefault(frame_id, split) != split:
+                raise FrameListError(f"zod_curated/{name}: frame {frame_id} is also in {assignment[frame_id]}")
+    return assignment
+
+
+def curated_frame_ids() -> list[str]:
+    """Sorted frame ids of the curated ZOD-SAM frame set."""
+    return sorted(curated_splits())
+
+
+def stratum_keys(conditions: Sequence[str], class_sets: Sequence[Iterable[int]]) -> list[tuple[str, int]]:
+    """Stratum of each frame: (condition, rarest object label id it contains, or -1 for none).
+
+    "Rarest" is by the number of frames of the whole set containing the class; ties go to the higher id.
+    """
+    sets = [frozenset(int(c) for c in classes) for classes in class_sets]
+    frequency = Counter(c for classes in sets for c in classes)
+    keys = []
+    for condition, classes in zip(conditions, sets):
+        rarest = min(classes, key=lambda c: (frequency[c], -c)) if classes else -1
+        keys.append((str(condition), rarest))
+    return keys
+
+
+def stratified_split(
+    frame_ids: Sequence[str],
+    conditions: Sequence[str],
+    class_sets: Sequence[Iterable[int]],
+    *,
+    fractions: tuple[float, float, float] = (0.5, 0.25, 0.25),
+    seed: int = 0,
+) -> dict[str, str]:
+    """Seeded split stratified by condition and rarest contained class (see :func:`stratum_keys`).
+
+    Args:
+        frame_ids: N frame ids (any order; the result does not depend on it).
+        conditions: N condition names, aligned with ``frame_ids``.
+        class_sets: N iterables of the object label ids (2..5) present in each frame.
+        fractions: train, validation, test fractions (non-negative, summing to 1).
+        seed: seed of the per-stratum shuffle.
+
+    Returns:
+        frame id -> split name. Inside each stratum of n frames, shuffled with the seed, the frame at
+        position k goes to the split whose cumulative-fraction interval holds (k + 0.5) / n, so each
+        stratum is split in proportion (every split gets a frame of any stratum of >= 3 frames with the
+        default fractions).
+    """
+    if not (len(frame_ids) == len(conditions) == len(class_sets)):
+        raise ValueError("frame_ids, conditions and class_sets must have the same length")
+    if len(set(frame_ids)) != len(frame_ids):
+        raise ValueError("frame_ids must be unique")
+    if any(f < 0 for f in fractions) or abs(sum(fractions) - 1.0) > 1e-9 or len(fractions) != len(SPLITS):
+        raise ValueError(f"fractions must be three non-negative numbers summing to 1, got {fractions}")
+    order = np.argsort(np.asarray(frame_ids, dtype=str), kind="stable")
+    ids = [frame_ids[i] for i in order]
+    keys = stratum_keys([conditions[i] for i in order], [class_sets[i] for i in order])
+    strata: dict[tuple[str, int], list[str]] = {}
+    for frame_id, key in zip(ids, keys):
+        strata.setdefault(key, []).append(frame_id)
+    rng = np.random.default_rng(seed)
+    bounds = np.cumsum(fractions)[:-1]
+    assignment: dict[str, str] = {}
+    for key in sorted(strata):
+        members = strata[key]
+        shuffled = [members[i] for i in rng.permutation(len(members))]
+        positions = (np.arange(len(shuffled)) + 0.5) / len(shuffled)
+        split_index = np.searchsorted(bounds, positions, side="right")
+        assignment.update((frame_id, SPLITS[s]) for frame_id, s in zip(shuffled, split_index))
+    return assignment
+
+
+def assign_splits(
+    frames: Mapping[str, tuple[str, Iterable[int]]],
+    *,
+    curated: bool,
+    fractions: tuple[float, float, float],
+    seed: int,
+) -> dict[str, str]:
+    """Split of every built frame: ``frames`` maps frame id -> (condition, object label ids present).
+
+    ``curated`` takes the shipped lists (a frame missing from them is an error); otherwise
+    :func:`stratified_split`.
+    """
+    ids = sorted(frames)
+    if curated:
+        published = curated_splits()
+        missing = [f for f in ids if f not in published]
+        if missing:
+            raise FrameListError(f"frames not in the curated split lists: {', '.join(missing[:5])}")
+        return {f: published[f] for f in ids}
+    return stratified_split(
+        ids, [frames[f][0] for f in ids], [frames[f][1] for f in ids], fractions=fractions, seed=seed
+    )
