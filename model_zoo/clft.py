@@ -163,8 +163,8 @@ class CLFT(nn.Module):
 
     def __init__(self, encoder: nn.Module, hooks: tuple[int, ...], *, mode: Mode, num_classes: int) -> None:
         super().__init__()
-        if len(hooks) != len(STAGE_FACTORS):
-            raise ValueError(f"CLFT needs {len(STAGE_FACTORS)} hooks, got {tuple(hooks)}")
+        if len(hooks) != len(STAGE_FACTORS) or list(hooks) != sorted(set(hooks)) or min(hooks) < 0:
+            raise ValueError(f"CLFT needs {len(STAGE_FACTORS)} increasing non-negative block hooks, got {tuple(hooks)}")
         if getattr(encoder, "cls_token", None) is None:
             raise ValueError("CLFT's projection readout needs an encoder with a class token")
         self.mode = check_mode(mode)
@@ -260,5 +260,8 @@ def build_clft(
     if size % 32:
         raise ValueError(f"img_size must be a multiple of 32, got {size}")
     vit = _create_encoder(spec.timm_name, pretrained=pretrained_backbone, kwargs=timm_kwargs)
+    if max(hooks, default=0) >= len(vit.blocks):
+        raise ValueError(f"hooks {hooks} exceed the encoder's {len(vit.blocks)} blocks")
+    model = CLFT(vit, hooks, mode=mode, num_classes=num_classes)
     vit.prune_intermediate_layers(list(hooks), prune_norm=True, prune_head=True)
-    return CLFT(vit, hooks, mode=mode, num_classes=num_classes)
+    return model
