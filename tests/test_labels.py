@@ -133,3 +133,13 @@ def test_input_is_not_modified_and_bad_input_rejected():
     np.testing.assert_array_equal(scene, before)
     with pytest.raises(ValueError, match="2-D uint8"):
         camera_labels(scene.astype(np.int32), CameraLabelConfig())
+
+
+def test_few_non_class_pixels_are_not_a_component():
+    fused = np.full((8, 8), VEHICLE, dtype=np.uint8)
+    fused[3, 3] = BACKGROUND
+    fused[5, 5] = SIGN
+    out = camera_labels(fused, CameraLabelConfig(small_component_action="ignore", **NO_BORDER))
+    expected = fused.copy()
+    expected[5, 5] = IGNORE  # the 1 px sign is small; the 2 non-vehicle pixels are no vehicle component
+    np.testing.assert_array_equal(out, expected)
