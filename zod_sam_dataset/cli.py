@@ -1,0 +1,262 @@
+"""The ``zod-sam`` command line (ARCHITECTURE.md, "CLI").
+
+Every command has ``--help``; bad usage or bad input ends with exit code 2 and a one-line message on
+stderr, never a traceback. ``verify`` exits 1 when the folder does not match its manifest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from .config import ConfigError, ZodBuildConfig, load_config, parse_config
+from .pipeline import GEOMETRIES
+from .splits import FrameListError, read_frame_list
+
+EXIT_USAGE = 2
+EXIT_MISMATCH = 1
+
+
+class UsageError(Exception):
+    """Bad command-line input; reported as one line with exit code 2."""
+
+
+def _shard(text: str) -> tuple[int, int]:
+    try:
+        index, count = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected I/N (e.g. 0/4), got {text!r}") from None
+    if not 0 <= index < count:
+        raise argparse.ArgumentTypeError(f"need 0 <= I < N, got {text!r}")
+    return index, count
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _build_config(args: argparse.Namespace, default_backend: str) -> ZodBuildConfig:
+    """The config file (or defaults) with the command-line overrides applied."""
+    base = load_config(args.config) if args.config else ZodBuildConfig()
+    data = base.model_dump(mode="json")
+    backend = args.predictor or (default_backend if not args.config else data["predictor"]["backend"])
+    data["predictor"]["backend"] = backend
+    if args.sam_checkpoint:
+        data["predictor"]["sam_checkpoint"] = str(Path(args.sam_checkpoint).resolve())
+    if args.sam_model:
+        data["predictor"]["sam_model"] = args.sam_model
+    if args.version:
+        data["source"]["version"] = args.version
+    config = parse_config(ZodBuildConfig, data, origin="command line")
+    if config.predictor.backend == "sam" and not config.predictor.sam_checkpoint:
+        raise UsageError("--predictor sam needs --sam-checkpoint PATH (or predictor.sam_checkpoint in --config)")
+    return config
+
+
+def _tqdm_progress(total: int) -> Callable[[int], None]:
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit="frame", desc="building", dynamic_ncols=True)
+
+    def update(frames: int) -> None:
+        bar.update(frames)
+        if bar.n >= bar.total:
+            bar.close()
+
+    return update
+
+
+def cmd_synth_zod(args: argparse.Namespace) -> int:
+    from .sources.synthetic_zod import write_synthetic_zod
+
+    ids = write_synthetic_zod(Path(args.out), frames=args.frames, seed=args.seed)
+    print(f"wrote a synthetic ZOD tree of {len(ids)} frames to {args.out} (exact labels in {Path(args.out) / 'truth'})")
+    return 0
+
+
+def cmd_build_zod(args: argparse.Namespace) -> int:
+    from .builders.build import build_zod, embedded_zod_root
+
+    synthetic = args.zod_root is None
+    config = _build_config(args, default_backend="grabcut" if synthetic else "sam")
+    if args.frames == "curated" or (args.frames is None and not synthetic):
+        frames = "curated"
+    elif args.frames is None:
+        frames = None
+    else:
+        frames = read_frame_list(args.frames)
+    if synthetic:
+        zod_root = embedded_zod_root()
+        version = _synthetic_version(zod_root)
+        if config.source.version != version:
+            config = parse_config(
+                ZodBuildConfig, {**config.model_dump(mode="json"), "source": {**config.source.model_dump(), "version": version}}
+            )
+    else:
+        zod_root = Path(args.zod_root)
+        if not zod_root.is_dir():
+            raise UsageError(f"--zod-root {zod_root} is not a folder")
+    geometries = GEOMETRIES if args.geometry == "all" else (args.geometry,)
+    report = build_zod(
+        args.out,
+        config,
+        zod_root=zod_root,
+        frames=frames,
+        geometries=geometries,
+        synthetic=synthetic,
+        num_proc=args.num_proc,
+        shard=args.shard,
+        resume=args.resume,
+        overwrite=args.overwrite,
+        batch_frames=args.batch_frames,
+        progress=_tqdm_progress,
+    )
+    if report is None:
+        index, count = args.shard
+        print(f"shard {index}/{count} built into {args.out}; combine all shards with: zod-sam merge OUT SHARD_DIR...")
+    else:
+        _print_build_summary(args.out, report)
+    return 0
+
+
+def _synthetic_version(zod_root: Path) -> str:
+    """Index version a synthetic tree carries (``mini`` preferred when both exist)."""
+    for version in ("mini", "full"):
+        if (zod_root / f"trainval-frames-{version}.json").is_file():
+            return version
+    raise UsageError(f"the synthetic tree {zod_root} holds no trainval-frames-*.json index")
+
+
+def _print_build_summary(out: str, report: dict) -> None:
+    splits = ", ".join(f"{s} {n}" for s, n in report["splits"].items())
+    print(f"built {report['built']} of {report['planned']} frames into {out} ({splits}); {len(report['skipped'])} skipped")
+    for skip in report["skipped"]:
+        where = f" ({skip['file']})" if skip["file"] else ""
+        print(f"  skipped {skip['frame_id']}{where}: {skip['reason']}")
+
+
+def cmd_merge(args: argparse.Namespace) -> int:
+    from .builders.build import merge_shards
+
+    report = merge_shards(args.out, args.shards, overwrite=args.overwrite)
+    _print_build_summary(args.out, report)
+    return 0
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    from .builders.manifest import verify
+
+    problems = verify(args.out, args.zod_root)
+    for line in problems:
+        print(line)
+    if problems:
+        print(f"{args.out}: {len(problems)} problem(s) against the manifest", file=sys.stderr)
+        return EXIT_MISMATCH
+    checked = "outputs and inputs" if args.zod_root else "outputs"
+    print(f"{args.out}: all {checked} match the manifest")
+    return 0
+
+
+def cmd_stats(args: argparse.Namespace) -> int:
+    from .builders.hub import measure_table_one
+    from .builders.manifest import dump_json, write_atomic
+    from .stats import format_table
+
+    table = measure_table_one(Path(args.out), args.config)
+    print(format_table(table))
+    target = Path(args.json) if args.json else Path(args.out) / f"table_one.{args.config}.json"
+    write_atomic(target, dump_json({"config": args.config, "label": "camera_label", "rows": table}))
+    print(f"wrote {target}")
+    return 0
+
+
+def _add_build_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("out", help="output dataset folder")
+    parser.add_argument("--zod-root", help="ZOD Frames root; omitted: the embedded synthetic tree + grabcut")
+    parser.add_argument("--version", choices=("mini", "full"), help="ZOD index version (default: config, full)")
+    parser.add_argument(
+        "--frames", help="'curated' (the shipped lists; default for real ZOD) or a file of 6-digit ids, one a line"
+    )
+    parser.add_argument("--predictor", choices=("sam", "grabcut", "box"), help="mask predictor (default sam; grabcut without --zod-root)")
+    parser.add_argument("--sam-checkpoint", help="SAM checkpoint .pth")
+    parser.add_argument("--sam-model", choices=("vit_h", "vit_l", "vit_b"), help="SAM variant (default vit_h)")
+    parser.add_argument("--config", help="YAML/JSON ZodBuildConfig file")
+    parser.add_argument("--geometry", choices=(*GEOMETRIES, "all"), default="all", help="configs to write (default all)")
+    parser.add_argument("--num-proc", type=_positive, default=1, help="worker processes, each with its own predictor")
+    parser.add_argument("--shard", type=_shard, help="I/N: build only shard I of N (combine with 'zod-sam merge')")
+    parser.add_argument("--batch-frames", type=_positive, default=4, help="frames per committed batch (resume unit)")
+    parser.add_argument("--resume", action="store_true", help="continue an interrupted build")
+    parser.add_argument("--overwrite", action="store_true", help="replace the output folder's build")
+
+
+def make_parser() -> argparse.ArgumentParser:
+    """The ``zod-sam`` argument parser."""
+    parser = argparse.ArgumentParser(prog="zod-sam", description="Build, check and describe the ZOD-SAM datasets.")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    synth = commands.add_parser("synth", help="write a synthetic raw dataset tree")
+    synth_kinds = synth.add_subparsers(dest="kind", required=True, metavar="KIND")
+    synth_zod = synth_kinds.add_parser("zod", help="a devkit-readable ZOD tree plus exact truth labels")
+    synth_zod.add_argument("out", help="output folder")
+    synth_zod.add_argument("--frames", type=_positive, default=8, help="number of frames (default 8)")
+    synth_zod.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    synth_zod.set_defaults(handler=cmd_synth_zod)
+
+    build = commands.add_parser("build", help="build a dataset folder (Parquet + card + manifest)")
+    build_kinds = build.add_subparsers(dest="kind", required=True, metavar="KIND")
+    build_zod = build_kinds.add_parser("zod", help="ZOD-SAM from a ZOD tree")
+    _add_build_options(build_zod)
+    build_zod.set_defaults(handler=cmd_build_zod)
+
+    merge = commands.add_parser("merge", help="combine 'build --shard' folders into one dataset")
+    merge.add_argument("out", help="output dataset folder")
+    merge.add_argument("shards", nargs="+", help="shard build folders")
+    merge.add_argument("--overwrite", action="store_true", help="replace an existing dataset in OUT")
+    merge.set_defaults(handler=cmd_merge)
+
+    verify = commands.add_parser("verify", help="re-hash a built folder (and its inputs) against manifest.json")
+    verify.add_argument("out", help="built dataset folder")
+    verify.add_argument("--zod-root", help="also re-hash the inputs under this ZOD root")
+    verify.set_defaults(handler=cmd_verify)
+
+    stats = commands.add_parser("stats", help="the paper's Table I for a built dataset")
+    stats.add_argument("out", help="built dataset folder")
+    stats.add_argument("--config", choices=GEOMETRIES, default="frames-384", help="config to measure (default frames-384)")
+    stats.add_argument("--json", help="where to write the JSON (default OUT/table_one.<config>.json)")
+    stats.set_defaults(handler=cmd_stats)
+    return parser
+
+
+def _expected_errors() -> tuple[type[BaseException], ...]:
+    from .builders.work import BuildError
+    from .predictors import CheckpointError
+    from .sources.zod import SourceError
+
+    return (UsageError, ConfigError, FrameListError, BuildError, SourceError, CheckpointError, ValueError, OSError)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``zod-sam``; returns the exit code."""
+    args = make_parser().parse_args(argv)
+    try:
+        return args.handler(args)
+    except _expected_errors() as error:
+        message = str(error).splitlines()[0] if str(error) else type(error).__name__
+        print(f"zod-sam: error: {message}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("zod-sam: interrupted (resume with --resume)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
