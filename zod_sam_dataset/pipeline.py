@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from .config import ZodBuildConfig
-from .fusion import fuse_masks
-from .geometry import output_size, resize_image, resize_label
+from .fusion import fuse_masks, output_sizes, to_output_geometry
+from .geometry import resize_image, resize_label
 from .labels import camera_labels
 from .lidar import lidar_products
 from .predictors import MaskPredictor
@@ -67,9 +67,8 @@ def _prompt_records(annotation: FrameAnnotation) -> list[dict[str, Any]]:
 
 
 def _render_768(frame: RawFrame, annotation: FrameAnnotation, config: ZodBuildConfig) -> dict[str, Any]:
-    width, height = frame.image_size
-    size = output_size(width, height, config.geometry.output_short_side)
-    sam_label = resize_label(annotation.fused, size)
+    size = output_sizes(frame.image_size, config.geometry).full
+    sam_label = to_output_geometry(annotation.fused, size)
     example: dict[str, Any] = {
         "frame_id": frame.frame_id,
         "condition": condition_of(frame.time_of_day, frame.scraped_weather),
@@ -92,9 +91,9 @@ def _render_768(frame: RawFrame, annotation: FrameAnnotation, config: ZodBuildCo
     return example
 
 
-def _squash(example: dict[str, Any], frame: RawFrame, side: int) -> dict[str, Any]:
+def _squash(example: dict[str, Any], frame: RawFrame, config: ZodBuildConfig) -> dict[str, Any]:
     """The ``frames-384`` form of a ``frames-768`` example (see the module docstring)."""
-    size = (side, side)
+    size = output_sizes(frame.image_size, config.geometry).square
     squashed = dict(example)
     squashed["image"] = resize_image(frame.image, size, area_when_shrinking=True)
     for key in ("sam_label", "camera_label", "lidar_label", "lidar_image"):
@@ -104,8 +103,8 @@ def _squash(example: dict[str, Any], frame: RawFrame, side: int) -> dict[str, An
     if points is not None:
         height, width = example["sam_label"].shape
         scaled = points.copy()
-        scaled[:, 0] *= np.float32(side / width)
-        scaled[:, 1] *= np.float32(side / height)
+        scaled[:, 0] *= np.float32(size[0] / width)
+        scaled[:, 1] *= np.float32(size[1] / height)
         squashed["lidar_points"] = scaled
     return squashed
 
@@ -122,7 +121,7 @@ def render_example(frame: RawFrame, annotation: FrameAnnotation, config: ZodBuil
         raise ValueError(f"unknown geometry {geometry!r}; known: {', '.join(GEOMETRIES)}")
     example = _render_768(frame, annotation, config)
     if geometry == "frames-384":
-        example = _squash(example, frame, config.geometry.square_size)
+        example = _squash(example, frame, config)
     return example
 
 

@@ -1,0 +1,105 @@
+"""ZodSource reads synthetic trees through the real devkit, and turns bad files into FrameErrors naming them."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from zod_sam_dataset.config import LidarConfig, ZodSourceConfig
+from zod_sam_dataset.sources.frame import FrameError
+from zod_sam_dataset.sources.synthetic_zod import write_synthetic_zod
+from zod_sam_dataset.sources.zod import SourceError, ZodSource
+
+MINI = ZodSourceConfig(version="mini")
+
+
+@pytest.fixture(scope="module")
+def tree(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("zod")
+    write_synthetic_zod(root, frames=3, seed=7, image_size=(640, 360), lidar_beams=16, lidar_azimuth_steps=256)
+    return root
+
+
+def _copy(tree: Path, tmp_path: Path) -> Path:
+    target = tmp_path / "copy"
+    shutil.copytree(tree, target)
+    return target
+
+
+def test_reads_every_frame_with_the_devkit(tree):
+    source = ZodSource(tree, MINI, LidarConfig())
+    ids = source.frame_ids()
+    assert ids == sorted(ids) and len(ids) == 3
+    frame = source.read(ids[0])
+    assert frame.image.shape == (360, 640, 3) and frame.image.dtype == np.uint8
+    assert frame.boxes.shape == (len(frame.classes), 4)
+    assert frame.calibration.intrinsics.shape == (3, 3) and frame.calibration.image_size == (640, 360)
+    assert frame.lidar_points is not None and frame.lidar_points.shape[1] == 3 and len(frame.lidar_points) > 0
+    assert any(path.endswith(".jpg") for path in frame.input_files)
+    assert any(path.endswith(".npy") for path in frame.input_files)
+    assert all(not Path(path).is_absolute() for path in frame.input_files)
+
+
+def test_without_lidar_config_reads_no_sweeps(tree):
+    frame = ZodSource(tree, MINI).read(ZodSource(tree, MINI).frame_ids()[0])
+    assert frame.lidar_points is None and not any(p.endswith(".npy") for p in frame.input_files)
+
+
+def test_missing_index_is_a_source_error(tmp_path):
+    with pytest.raises(SourceError, match="trainval-frames-mini.json"):
+        ZodSource(tmp_path, MINI)
+
+
+def test_unknown_frame_id_names_the_frame(tree):
+    with pytest.raises(FrameError, match="frame 999999"):
+        ZodSource(tree, MINI).read("999999")
+
+
+def _frame_dir(root: Path, frame_id: str) -> Path:
+    return root / "single_frames" / frame_id
+
+
+def test_corrupt_jpeg_names_the_file(tree, tmp_path):
+    root = _copy(tree, tmp_path)
+    source = ZodSource(root, MINI)
+    frame_id = source.frame_ids()[0]
+    jpeg = next((_frame_dir(root, frame_id) / "camera_front_blur").glob("*.jpg"))
+    jpeg.write_bytes(jpeg.read_bytes()[:200])
+    with pytest.raises(FrameError) as info:
+        source.read(frame_id)
+    assert frame_id in str(info.value) and jpeg.name in str(info.value)
+
+
+@pytest.mark.parametrize("name", ["metadata.json", "calibration.json", "annotations/object_detection.json"])
+def test_malformed_or_missing_json_names_the_file(tree, tmp_path, name):
+    root = _copy(tree, tmp_path)
+    source = ZodSource(root, MINI)
+    frame_id = source.frame_ids()[1]
+    path = _frame_dir(root, frame_id) / name
+    path.write_text("{broken")
+    with pytest.raises(FrameError, match=path.name):
+        source.read(frame_id)
+    path.unlink()
+    with pytest.raises(FrameError, match="missing"):
+        source.read(frame_id)
+
+
+def test_missing_sweep_is_an_error_or_empty_by_config(tree, tmp_path):
+    root = _copy(tree, tmp_path)
+    frame_id = ZodSource(root, MINI).frame_ids()[2]
+    sweep = sorted((_frame_dir(root, frame_id) / "lidar_velodyne").glob("*.npy"))[0]
+    sweep.unlink()
+    with pytest.raises(FrameError, match="LiDAR"):
+        ZodSource(root, MINI, LidarConfig()).read(frame_id)
+    frame = ZodSource(root, MINI, LidarConfig(on_missing="empty")).read(frame_id)
+    assert frame.lidar_points is None and "LiDAR" in frame.lidar_error
+
+
+def test_empty_object_list_reads_as_no_boxes(tree, tmp_path):
+    root = _copy(tree, tmp_path)
+    frame_id = ZodSource(root, MINI).frame_ids()[0]
+    (_frame_dir(root, frame_id) / "annotations" / "object_detection.json").write_text(json.dumps([]))
+    frame = ZodSource(root, MINI).read(frame_id)
+    assert frame.boxes.shape == (0, 4) and frame.classes == ()
