@@ -33,6 +33,8 @@ SAFETENSORS_SUFFIXES = (".safetensors",)
 TORCH_SUFFIXES = (".pth", ".pt", ".bin", ".ckpt")
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 _ERROR_EXAMPLES = 5  # how many offending keys an error message names
+#: how torch's weights-only unpickler names a refused global in its message
+_REFUSED_GLOBAL = re.compile(r"(?:Unsupported global: GLOBAL |but got <class ')([\w.]+)")
 
 
 class WeightsError(RuntimeError):
@@ -214,22 +216,26 @@ def torch_load_weights_only(path: str | os.PathLike, *, allowed_globals: Iterabl
         with torch.serialization.safe_globals(list(allowed_globals)):
             return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as error:
-        unsafe = _unsafe_globals(path)
-        if unsafe:
+        offending = _offending_globals(path, error)
+        if offending:
             raise UnsafeCheckpointError(
-                f"{path} references Python objects outside the weights-only allowlist: {', '.join(unsafe)}; "
+                f"{path} references Python objects outside the weights-only allowlist ({offending}); "
                 "refusing to unpickle it"
             ) from None
-        raise CorruptWeightsError(f"{path} is not a readable torch file: {error}") from None
+        raise CorruptWeightsError(f"{path} is not a readable torch file (truncated or corrupt?): {error}") from None
     except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError) as error:
         raise CorruptWeightsError(f"{path} is not a readable torch file (truncated or corrupt?): {error}") from None
 
 
-def _unsafe_globals(path: str | os.PathLike) -> list[str]:
+def _offending_globals(path: str | os.PathLike, error: pickle.UnpicklingError) -> str:
+    """The globals the weights-only unpickler refused, from the file (zip format) or torch's message."""
     try:
-        return list(torch.serialization.get_unsafe_globals_in_checkpoint(path))
-    except Exception:  # unreadable file: the caller reports it as corrupt
-        return []
+        names = list(torch.serialization.get_unsafe_globals_in_checkpoint(path))
+    except Exception:  # legacy (non-zip) or unreadable file: fall back to torch's message
+        names = []
+    if not names:
+        names = _REFUSED_GLOBAL.findall(str(error))
+    return ", ".join(names)
 
 
 def load_state_dict_file(path: str | os.PathLike, expected_sha256: str | None) -> dict[str, torch.Tensor]:
@@ -287,7 +293,7 @@ def check_state_dict(model: nn.Module, state_dict: Mapping[str, torch.Tensor], *
     """
     expected = model.state_dict()
     missing = [k for k in expected if k not in state_dict]
-    unexpected = [k for k in state_dict if k not in expected]
+    unexpected = sorted(k for k in state_dict if k not in expected)
     mismatched = [
         f"{k}: file {tuple(state_dict[k].shape)} vs model {tuple(v.shape)}"
         for k, v in expected.items()

@@ -1,0 +1,11 @@
+"""torch.hub entry points of zod-sam-dataset: a thin re-export of ``model_zoo.hub``.
+
+    torch.hub.load("<owner>/zod-sam-dataset", "clft_hybrid", mode="fusion", weights=None)
+    torch.hub.load("/path/to/checkout", "deeplabv3plus", source="local", mode="rgb")
+
+See ``model_zoo/hub.py`` for the arguments every entry point takes.
+"""
+
+dependencies = ["torch", "torchvision", "timm", "safetensors"]
+
+from model_zoo.hub import clft_base, clft_hybrid, clft_large, deeplabv3plus  # noqa: E402,F401
