@@ -99,8 +99,40 @@ class SamMaskPredictor:
         return torch.as_tensor(transformed, dtype=torch.float, device=self.device)
 
     @torch.no_grad()
+    def set_image(self, image: np.ndarray) -> None:
+        """Compute SAM's embedding of a working-resolution image.
+
+        Args:
+            image: (h, w, 3) uint8 RGB at the working resolution.
+        """
+        with self._autocast():
+            self.sam_predictor.set_image(image)
+
+    @torch.no_grad()
+    def decode_boxes(self, boxes: np.ndarray, size: tuple[int, int]) -> MaskPrediction:
+        """Masks for boxes on the image last given to :meth:`set_image`, ``batch_size`` boxes per call.
+
+        Args:
+            boxes: (N, 4) float64 [x1, y1, x2, y2] in working pixels, N >= 1.
+            size: (w, h) of the working image.
+
+        Returns:
+            (N, h, w) bool masks (logits > ``mask_threshold``) and (N,) float32 predicted IoU scores.
+        """
+        prompts = self.prompt_boxes(boxes, size)
+        batch_size = self.config.batch_size
+        masks, scores = [], []
+        with self._autocast():
+            for start in range(0, len(prompts), batch_size):
+                logits, iou, _ = self.sam_predictor.predict_torch(
+                    None, None, boxes=prompts[start : start + batch_size], multimask_output=False, return_logits=True
+                )
+                masks.append((logits[:, 0] > self.config.mask_threshold).cpu().numpy())
+                scores.append(iou[:, 0].float().cpu().numpy())
+        return MaskPrediction(masks=np.concatenate(masks), scores=np.concatenate(scores))
+
     def predict(self, image: np.ndarray, boxes: np.ndarray) -> MaskPrediction:
-        """SAM masks for ``boxes``.
+        """SAM masks for ``boxes``: one :meth:`set_image`, then :meth:`decode_boxes`.
 
         Args:
             image: (H, W, 3) uint8 RGB at full resolution.
@@ -113,15 +145,5 @@ class SamMaskPredictor:
         frame = to_working_frame(image, boxes, self.config.working_long_side)
         if len(frame.boxes) == 0:
             return empty_prediction(frame.size)
-        prompts = self.prompt_boxes(frame.boxes, frame.size)
-        masks, scores = [], []
-        with self._autocast():
-            self.sam_predictor.set_image(frame.image)
-            for start in range(0, len(prompts), self.config.batch_size):
-                logits, iou, _ = self.sam_predictor.predict_torch(
-                    None, None, boxes=prompts[start : start + self.config.batch_size],
-                    multimask_output=False, return_logits=True,
-                )
-                masks.append((logits[:, 0] > self.config.mask_threshold).cpu().numpy())
-                scores.append(iou[:, 0].float().cpu().numpy())
-        return MaskPrediction(masks=np.concatenate(masks), scores=np.concatenate(scores))
+        self.set_image(frame.image)
+        return self.decode_boxes(frame.boxes, frame.size)
