@@ -57,8 +57,10 @@ def fuse_masks(masks: np.ndarray, labels: np.ndarray, priority: Sequence[str]) -
         raise ValueError(f"mask labels {unranked} are not ranked by the priority {list(priority)}")
     ranks = rank_of_label[labels]
     fused_rank = np.zeros(masks.shape[1:], dtype=np.uint8)
-    for mask, rank in zip(masks, ranks):
-        np.maximum(fused_rank, mask.astype(bool, copy=False) * rank, out=fused_rank)
+    ranked_mask = np.empty_like(fused_rank)
+    for mask, rank in zip(masks.astype(bool, copy=False).view(np.uint8), ranks):
+        np.multiply(mask, rank, out=ranked_mask)
+        np.maximum(fused_rank, ranked_mask, out=fused_rank)
     return label_of_rank[fused_rank]
 
 
