@@ -132,6 +132,20 @@ def _within_half_angle(a: np.ndarray, z: np.ndarray, half_angle_deg: float) -> n
     return inside
 
 
+def _kannala_brandt_columns(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, intrinsics: np.ndarray, distortion: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) camera-frame coordinates -> (N,) float64 u, v (see :func:`kannala_brandt`)."""
+    x, y, z = (np.asarray(c, dtype=np.float64) for c in (x, y, z))
+    radius = np.hypot(x, y)
+    theta = np.arctan2(radius, z)
+    theta2 = theta * theta
+    k1, k2, k3, k4 = distortion
+    theta_d = theta * (1.0 + theta2 * (k1 + theta2 * (k2 + theta2 * (k3 + theta2 * k4))))
+    scale = np.divide(theta_d, radius, out=np.zeros_like(theta_d), where=radius > 0)
+    return intrinsics[0, 0] * (x * scale) + intrinsics[0, 2], intrinsics[1, 1] * (y * scale) + intrinsics[1, 2]
+
+
 def kannala_brandt(xyz: np.ndarray, intrinsics: np.ndarray, distortion: np.ndarray) -> np.ndarray:
     """Kannala-Brandt projection of camera-frame points, in float64.
 
@@ -145,18 +159,9 @@ def kannala_brandt(xyz: np.ndarray, intrinsics: np.ndarray, distortion: np.ndarr
         ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``,
         ``u = fx x theta_d / r + cx``; an on-axis point (r = 0) projects to the principal point.
     """
-    points = np.asarray(xyz, dtype=np.float64)
-    x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    radius = np.hypot(x, y)
-    theta = np.arctan2(radius, z)
-    theta2 = theta * theta
-    k1, k2, k3, k4 = distortion
-    theta_d = theta * (1.0 + theta2 * (k1 + theta2 * (k2 + theta2 * (k3 + theta2 * k4))))
-    scale = np.divide(theta_d, radius, out=np.zeros_like(theta_d), where=radius > 0)
-    uv = np.empty((points.shape[0], 2), dtype=np.float64)
-    uv[:, 0] = intrinsics[0, 0] * (x * scale) + intrinsics[0, 2]
-    uv[:, 1] = intrinsics[1, 1] * (y * scale) + intrinsics[1, 2]
-    return uv
+    points = np.asarray(xyz)
+    u, v = _kannala_brandt_columns(points[:, 0], points[:, 1], points[:, 2], intrinsics, distortion)
+    return np.column_stack([u, v])
 
 
 def project_to_camera(
@@ -195,25 +200,19 @@ def project_to_camera(
 
     finite = _finite_rows(points)
     transform = calibration.lidar_to_camera().astype(np.float32)
-    rotation, translation = transform[:3, :3], transform[:3, 3]
-    z = finite @ rotation[2] + translation[2]
+    z = finite @ transform[2, :3] + transform[2, 3]
     in_front = np.flatnonzero(z > 0)
-    candidates = finite[in_front]
-    xyz = candidates @ rotation.T + translation
-    in_fov = (
-        (xyz[:, 2] > 0)
-        & _within_half_angle(xyz[:, 0], xyz[:, 2], h_fov / 2.0)
-        & _within_half_angle(xyz[:, 1], xyz[:, 2], v_fov / 2.0)
-    )
-    xyz = xyz[in_fov]
-    uv = kannala_brandt(xyz, intrinsics, distortion)
+    x = (finite @ transform[0, :3] + transform[0, 3])[in_front]
+    y = (finite @ transform[1, :3] + transform[1, 3])[in_front]
+    z = z[in_front]
+    in_fov = np.flatnonzero(_within_half_angle(x, z, h_fov / 2.0) & _within_half_angle(y, z, v_fov / 2.0))
+    x, y, z = x[in_fov], y[in_fov], z[in_fov]
+    u, v = _kannala_brandt_columns(x, y, z, intrinsics, distortion)
     margin = config.margin_px
-    inside = (
-        (uv[:, 0] >= margin) & (uv[:, 0] < width - margin) & (uv[:, 1] >= margin) & (uv[:, 1] < height - margin)
-    )
+    inside = np.flatnonzero((u >= margin) & (u < width - margin) & (v >= margin) & (v < height - margin))
     return ProjectedPoints(
-        uv=uv[inside],
-        xyz=np.ascontiguousarray(xyz[inside]),
+        uv=np.column_stack([u[inside], v[inside]]),
+        xyz=np.column_stack([x[inside], y[inside], z[inside]]),
         num_input=int(points.shape[0]),
         num_nonfinite=int(points.shape[0] - finite.shape[0]),
     )
@@ -258,14 +257,15 @@ def rasterise(
     if count == 0:
         return image, points
 
-    columns = np.clip(np.floor(points[:, 0]).astype(np.int64), 0, out_width - 1)
-    rows = np.clip(np.floor(points[:, 1]).astype(np.int64), 0, out_height - 1)
-    pixel = rows * out_width + columns
+    # Truncation equals floor once clipped to the image.
+    columns = np.clip(points[:, 0], 0, out_width - 1).astype(np.int32)
+    rows = np.clip(points[:, 1], 0, out_height - 1).astype(np.int32)
+    pixel = rows * np.int32(out_width) + columns
     depth = projected.xyz[:, 2]
     nearest_depth = np.full(out_height * out_width, np.inf, dtype=np.float32)
     np.minimum.at(nearest_depth, pixel, depth)
-    candidates = np.flatnonzero(depth == nearest_depth[pixel])
-    owner = np.full(out_height * out_width, count, dtype=np.int64)
+    candidates = np.flatnonzero(depth == nearest_depth[pixel]).astype(np.int32)
+    owner = np.full(out_height * out_width, count, dtype=np.int32)
     np.minimum.at(owner, pixel[candidates], candidates)
     winners = owner[owner < count]
 
@@ -315,7 +315,8 @@ def lidar_labels(lidar_image: np.ndarray, sam_label: np.ndarray, config: LidarCo
 
     depth_byte = lidar_image[..., 2]
     brightest = np.maximum(np.maximum(lidar_image[..., 0], lidar_image[..., 1]), depth_byte)
-    covered = (brightest > config.coverage_threshold) & (depth_of_byte < config.max_depth)[depth_byte]
+    shallow_bytes = int(np.count_nonzero(depth_of_byte < config.max_depth))  # depth grows with the byte
+    covered = (brightest > config.coverage_threshold) & (depth_byte < shallow_bytes)
     window = (config.density_window, config.density_window)
     density = cv2.boxFilter(
         covered.astype(np.float32), -1, window, normalize=True, borderType=cv2.BORDER_CONSTANT
