@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 
@@ -21,7 +22,7 @@ from zod_sam_dataset import geometry, taxonomy
 from zod_sam_dataset.config import CameraLabelConfig, FusionConfig, GeometryConfig, PromptConfig
 from zod_sam_dataset.fusion import fuse_masks, output_sizes, to_output_geometry
 from zod_sam_dataset.labels import camera_labels
-from zod_sam_dataset.prompts import prompt_candidates, select_prompts
+from zod_sam_dataset.prompts import PromptSelection, prompt_candidates, select_prompts
 
 IMAGE_SIZE = (3848, 2168)
 ZOD_CLASSES = ("Vehicle", "Pedestrian", "TrafficSign", "PoleObject", "VulnerableVehicle", "Animal", "DynamicBarrier")
@@ -48,6 +49,12 @@ def elliptical_masks(boxes: np.ndarray, working_size: tuple[int, int], scale: fl
     return masks.astype(bool)
 
 
+def stage1(boxes, classes, unclear, artificial, config) -> PromptSelection:
+    """Candidates, then prompt selection: the whole of stage 1 for one frame."""
+    index, label_ids = prompt_candidates(classes, unclear, artificial, config)
+    return select_prompts(boxes[index], label_ids, IMAGE_SIZE, config)
+
+
 def timed(function, *args):
     start = time.perf_counter()
     result = function(*args)
@@ -72,10 +79,8 @@ def main() -> None:
     prompt_counts = []
     for _ in range(args.frames):
         boxes, classes, unclear, artificial = random_annotations(rng, args.boxes)
-        start = time.perf_counter()
-        index, label_ids = prompt_candidates(classes, unclear, artificial, prompt_config)
-        selection = select_prompts(boxes[index], label_ids, IMAGE_SIZE, prompt_config)
-        times["prompts"].append((time.perf_counter() - start) * 1e3)
+        selection, ms = timed(stage1, boxes, classes, unclear, artificial, prompt_config)
+        times["prompts"].append(ms)
         masks = elliptical_masks(selection.boxes, working, scale)  # stands in for stage 2, not timed
         fused, ms = timed(fuse_masks, masks, selection.labels, fusion_config.priority)
         times["fusion"].append(ms)
@@ -102,6 +107,7 @@ def main() -> None:
         "numpy": np.__version__,
         "opencv": cv2.__version__,
         "cpu": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
     }, indent=2))
 
 

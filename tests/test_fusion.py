@@ -37,7 +37,8 @@ def brute_force_fusion(masks, labels, priority):
 
 @pytest.mark.parametrize("seed", range(5))
 @pytest.mark.parametrize(
-    "priority", [DEFAULT_PRIORITY, ("vehicle", "sign", "cyclist", "pedestrian"), ("sign", "pedestrian", "vehicle", "cyclist")]
+    "priority",
+    [DEFAULT_PRIORITY, ("vehicle", "sign", "cyclist", "pedestrian"), ("sign", "pedestrian", "vehicle", "cyclist")],
 )
 def test_matches_pixelwise_brute_force(seed, priority):
     masks, labels = random_scene(seed)
@@ -94,7 +95,9 @@ def test_output_sizes():
     assert output_sizes((2168, 3848), GeometryConfig(output_short_side=384, square_size=64)) == ((384, 681), (64, 64))
 
 
-@pytest.mark.parametrize("source, target", [((1024, 576), (1363, 768)), ((1024, 576), (384, 384)), ((37, 23), (100, 51))])
+@pytest.mark.parametrize(
+    "source, target", [((1024, 576), (1363, 768)), ((1024, 576), (384, 384)), ((37, 23), (100, 51))]
+)
 def test_to_output_geometry_is_nearest_neighbour(source, target):
     rng = np.random.default_rng(0)
     label = rng.integers(0, 6, (source[1], source[0])).astype(np.uint8)
@@ -110,3 +113,10 @@ def test_to_output_geometry_rejects_non_label_arrays():
         to_output_geometry(np.zeros((4, 4), dtype=np.float32), (8, 8))
     with pytest.raises(ValueError, match="2-D uint8"):
         to_output_geometry(np.zeros((4, 4, 3), dtype=np.uint8), (8, 8))
+
+
+def test_integer_masks_are_read_as_boolean():
+    masks, labels = random_scene(5)
+    np.testing.assert_array_equal(
+        fuse_masks(masks.astype(np.uint8) * 7, labels, DEFAULT_PRIORITY), fuse_masks(masks, labels, DEFAULT_PRIORITY)
+    )

@@ -54,14 +54,22 @@ def hand_scene():
     return scene
 
 
+#: (rows, columns) of the blocks that make up the small components of :func:`hand_scene`.
+HAND_SCENE_SMALL_BLOCKS = (
+    (slice(10, 14), slice(2, 8)),
+    (slice(20, 24), slice(2, 5)),
+    (slice(24, 27), slice(5, 9)),
+    (slice(30, 33), slice(40, 43)),
+    (slice(0, 2), slice(50, 52)),
+)
+
+
 def test_hand_scene_small_components():
     scene = hand_scene()
     small = small_components(scene, 25)
     expected = np.zeros_like(small)
-    expected[10:14, 2:8] = True
-    expected[20:24, 2:5] = expected[24:27, 5:9] = True
-    expected[30:33, 40:43] = True
-    expected[0:2, 50:52] = True
+    for rows, cols in HAND_SCENE_SMALL_BLOCKS:
+        expected[rows, cols] = True
     np.testing.assert_array_equal(small, expected)
 
 
@@ -70,8 +78,7 @@ def test_hand_scene_actions(action, value):
     scene = hand_scene()
     out = camera_labels(scene, CameraLabelConfig(small_component_action=action, **NO_BORDER))
     expected = scene.copy()
-    for rows, cols in [(slice(10, 14), slice(2, 8)), (slice(20, 24), slice(2, 5)), (slice(24, 27), slice(5, 9)),
-                       (slice(30, 33), slice(40, 43)), (slice(0, 2), slice(50, 52))]:
+    for rows, cols in HAND_SCENE_SMALL_BLOCKS:
         expected[rows, cols] = value
     np.testing.assert_array_equal(out, expected)
 

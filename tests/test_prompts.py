@@ -102,7 +102,11 @@ def small_scenes(draw):
     step = max(width, height) / 20
     coordinate = st.integers(-3, 23).map(lambda v: v * step)
     pool = draw(
-        st.lists(st.tuples(coordinate, coordinate, coordinate, coordinate, st.sampled_from(OBJECT_IDS)), min_size=1, max_size=12)
+        st.lists(
+            st.tuples(coordinate, coordinate, coordinate, coordinate, st.sampled_from(OBJECT_IDS)),
+            min_size=1,
+            max_size=12,
+        )
     )
     picks = draw(st.lists(st.integers(0, len(pool) - 1), max_size=60))
     rows = [pool[i] for i in picks]
@@ -117,7 +121,8 @@ def dense_scenes(draw):
     width, height = 3848, 2168
     centres = rng.uniform([-200, -200], [width + 200, height + 200], size=(rng.integers(1, 15), 2))
     centre = centres[rng.integers(0, len(centres), count)] + rng.normal(0, 80, (count, 2))
-    size = rng.choice([10.0, 16.0, 32.0, 64.0, 128.0, 400.0, 1000.0], (count, 1)) * rng.choice([1.0, 1.5, 3.0], (count, 2))
+    side = rng.choice([10.0, 16.0, 32.0, 64.0, 128.0, 400.0, 1000.0], (count, 1))
+    size = side * rng.choice([1.0, 1.5, 3.0], (count, 2))
     size[rng.random(count) < 0.1] = 0.0
     boxes = np.round(np.concatenate([centre - size / 2, centre + size / 2], axis=1))
     repeats = rng.random(count) < 0.2
@@ -174,7 +179,12 @@ def test_clipping_and_size_rules():
         [VEHICLE, VEHICLE, VEHICLE, SIGN, SIGN, VEHICLE, VEHICLE, VEHICLE, VEHICLE],
     )
     # vehicles sorted by area (8000, 7200, 3264), then the sign block
-    assert selection.boxes.tolist() == [[0, 0, 100, 80], [1000, 1200, 1240, 1230], [3800, 2100, 3848, 2168], [500, 500, 515, 515]]
+    assert selection.boxes.tolist() == [
+        [0, 0, 100, 80],
+        [1000, 1200, 1240, 1230],
+        [3800, 2100, 3848, 2168],
+        [500, 500, 515, 515],
+    ]
     assert selection.labels.tolist() == [VEHICLE, VEHICLE, VEHICLE, SIGN]
     assert selection.index.tolist() == [0, 7, 1, 3]
 
@@ -264,11 +274,10 @@ def test_candidates_skip_switches():
 
 def test_inconclusive_counts_as_unclear_even_when_mapped():
     config = PromptConfig(class_map={"Inconclusive": "vehicle", "Vehicle": "vehicle"}, skip_unclear=True)
-    index, _ = prompt_candidates(["Inconclusive", "Vehicle"], np.array([False, False]), np.array([False, False]), config)
+    classes, flags = ["Inconclusive", "Vehicle"], np.array([False, False])
+    index, _ = prompt_candidates(classes, flags, flags, config)
     assert index.tolist() == [1]
-    index, labels = prompt_candidates(
-        ["Inconclusive", "Vehicle"], np.array([False, False]), np.array([False, False]), config.model_copy(update={"skip_unclear": False})
-    )
+    index, labels = prompt_candidates(classes, flags, flags, config.model_copy(update={"skip_unclear": False}))
     assert index.tolist() == [0, 1] and labels.tolist() == [VEHICLE, VEHICLE]
 
 
