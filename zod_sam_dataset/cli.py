@@ -13,8 +13,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from .config import ConfigError, ZodBuildConfig, load_config, parse_config
-from .pipeline import GEOMETRIES
 from .splits import FrameListError, read_frame_list
+
+#: The output geometries (equal to ``pipeline.GEOMETRIES``; kept here so ``--help`` need not import torch).
+GEOMETRIES: tuple[str, ...] = ("frames-768", "frames-384")
 
 EXIT_USAGE = 2
 EXIT_MISMATCH = 1
@@ -87,6 +89,8 @@ def cmd_build_zod(args: argparse.Namespace) -> int:
     from .builders.build import build_zod, embedded_zod_root
 
     synthetic = args.zod_root is None
+    if not synthetic and not Path(args.zod_root).is_dir():
+        raise UsageError(f"--zod-root {args.zod_root} is not a folder")
     config = _build_config(args, default_backend="grabcut" if synthetic else "sam")
     if args.frames == "curated" or (args.frames is None and not synthetic):
         frames = "curated"
@@ -103,8 +107,6 @@ def cmd_build_zod(args: argparse.Namespace) -> int:
             )
     else:
         zod_root = Path(args.zod_root)
-        if not zod_root.is_dir():
-            raise UsageError(f"--zod-root {zod_root} is not a folder")
     geometries = GEOMETRIES if args.geometry == "all" else (args.geometry,)
     report = build_zod(
         args.out,

@@ -1,0 +1,252 @@
+"""The Hub export: layout, card, manifest, clean-environment loading, equality with the pipeline,
+byte-determinism across --num-proc / shards / batch sizes, bad frames, and the datasets builder."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from zod_sam_dataset.builders.build import build_zod, merge_shards
+from zod_sam_dataset.builders.hub import ROW_GROUP_ROWS, measure_table_one
+from zod_sam_dataset.builders.manifest import verify
+from zod_sam_dataset.builders.work import BuildError
+from zod_sam_dataset.builders.zod_sam import ZodSam
+from zod_sam_dataset.pipeline import process_frame
+from zod_sam_dataset.predictors import make_predictor
+from zod_sam_dataset.sources.zod import ZodSource
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` (relative POSIX path -> bytes)."""
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _front_matter(readme: Path) -> dict:
+    text = readme.read_text()
+    assert text.startswith("---\n")
+    return yaml.safe_load(text.split("---\n")[1])
+
+
+def test_layout_card_and_manifest(built_zod_sam, small_zod_tree):
+    out, report = built_zod_sam
+    _, ids = small_zod_tree
+    files = _files(out)
+    assert report["planned"] == len(ids) and report["built"] + len(report["skipped"]) == len(ids)
+    for geometry in ("frames-768", "frames-384"):
+        for split, count in report["splits"].items():
+            if count:
+                assert f"data/{geometry}/{split}-00000-of-00001.parquet" in files
+    card = _front_matter(out / "README.md")
+    assert card["license"] == "mit" and "image-segmentation" in card["task_categories"]
+    assert {c["config_name"] for c in card["configs"]} == {"frames-768", "frames-384"}
+    info = {i["config_name"]: i for i in card["dataset_info"]}
+    assert {s["name"]: s["num_examples"] for s in info["frames-384"]["splits"]} == {
+        s: n for s, n in report["splits"].items() if n
+    }
+    manifest = json.loads(files["manifest.json"])
+    assert set(manifest["outputs"]) == set(files) - {"manifest.json"}
+    for path, digest in manifest["outputs"].items():
+        assert hashlib.sha256(files[path]).hexdigest() == digest
+    assert manifest["versions"]["datasets"] and manifest["versions"]["torch"] and manifest["versions"]["zod"]
+    assert "trainval-frames-mini.json" in manifest["inputs"] or "trainval-frames-full.json" in manifest["inputs"]
+    assert any(p.endswith(".jpg") for p in manifest["inputs"]) and any(p.endswith(".npy") for p in manifest["inputs"])
+    assert manifest["config"]["predictor"]["backend"] == "box"
+    assert verify(out) == []
+
+
+def test_parquet_row_groups_are_fixed_and_rows_sorted(built_zod_sam):
+    out, _ = built_zod_sam
+    for shard in (out / "data").rglob("*.parquet"):
+        parquet = pq.ParquetFile(shard)
+        sizes = [parquet.metadata.row_group(i).num_rows for i in range(parquet.num_row_groups)]
+        assert all(s == ROW_GROUP_ROWS for s in sizes[:-1]) and 0 < sizes[-1] <= ROW_GROUP_ROWS
+        ids = parquet.read(columns=["frame_id"]).column("frame_id").to_pylist()
+        assert ids == sorted(ids)
+
+
+_CLEAN_LOAD = textwrap.dedent(
+    """
+    import json, sys
+    sys.modules["zod_sam_dataset"] = None  # our package must not be needed
+    import datasets
+    out = sys.argv[1]
+    result = {}
+    for name in ("frames-768", "frames-384"):
+        ds = datasets.load_dataset(out, name)
+        train = ds["train"]
+        row = train[0]
+        result[name] = {
+            "splits": {s: ds[s].num_rows for s in ds},
+            "ids": {s: ds[s]["frame_id"] for s in ds},
+            "image": list(row["image"].size), "mode": row["sam_label"].mode,
+            "label_names": train.features["prompts"][0]["label"].names if hasattr(train.features["prompts"], "__getitem__") else None,
+            "points_cols": len(row["lidar_points"][0]) if row["lidar_points"] else 0,
+        }
+    print(json.dumps(result))
+    """
+)
+
+
+def test_load_dataset_works_without_our_package(built_zod_sam, tmp_path):
+    out, report = built_zod_sam
+    env = {"HF_DATASETS_CACHE": str(tmp_path / "hf"), "HF_HUB_OFFLINE": "1", "PATH": "/usr/bin:/bin"}
+    done = subprocess.run([sys.executable, "-c", _CLEAN_LOAD, str(out)], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    expected_splits = {s: n for s, n in report["splits"].items() if n}
+    for name, size in (("frames-768", [320, 180]), ("frames-384", [96, 96])):
+        assert result[name]["splits"] == expected_splits
+        assert result[name]["image"] == size and result[name]["mode"] == "L"
+        assert all(ids == sorted(ids) for ids in result[name]["ids"].values())
+        assert result[name]["points_cols"] == 5
+
+
+def test_examples_equal_the_pipeline_output(small_build_config, built_zod_sam, small_zod_tree):
+    import datasets
+
+    out, _ = built_zod_sam
+    root, _ = small_zod_tree
+    ds = datasets.load_dataset(str(out), "frames-384", cache_dir=str(out.parent / "hf-cache"))
+    source = ZodSource(root, small_build_config.source, small_build_config.lidar)
+    predictor = make_predictor(small_build_config.predictor)
+    row = ds["train"][0]
+    expected = process_frame(source.read(row["frame_id"]), small_build_config, predictor, "frames-384")
+    for key in ("image", "sam_label", "camera_label", "lidar_label", "lidar_image"):
+        np.testing.assert_array_equal(np.asarray(row[key]), expected[key], err_msg=key)
+    np.testing.assert_array_equal(np.asarray(row["lidar_points"], dtype=np.float32), expected["lidar_points"])
+    assert [p["label"] for p in row["prompts"]] == [p["label"] for p in expected["prompts"]]
+    np.testing.assert_allclose([p["box"] for p in row["prompts"]], [p["box"] for p in expected["prompts"]])
+    assert row["condition"] == expected["condition"]
+
+
+def test_two_processes_and_other_batches_give_identical_bytes(small_build_config, built_zod_sam, small_zod_tree, tmp_path):
+    out, _ = built_zod_sam
+    root, _ = small_zod_tree
+    again = tmp_path / "again"
+    build_zod(again, small_build_config, zod_root=root, num_proc=2, batch_frames=1)
+    assert _files(again) == _files(out)
+
+
+def test_shards_merge_into_the_single_process_build(small_build_config, built_zod_sam, small_zod_tree, tmp_path):
+    out, _ = built_zod_sam
+    root, _ = small_zod_tree
+    shards = [tmp_path / f"shard{i}" for i in range(3)]
+    for index, folder in enumerate(shards[:2]):
+        assert build_zod(folder, small_build_config, zod_root=root, shard=(index, 3), batch_frames=2) is None
+    with pytest.raises(BuildError, match="not built yet"):
+        merge_shards(tmp_path / "merged", shards[:2])
+    build_zod(shards[2], small_build_config, zod_root=root, shard=(2, 3), batch_frames=2)
+    merge_shards(tmp_path / "merged", shards)
+    assert _files(tmp_path / "merged") == _files(out)
+
+
+def _corrupt_tree(root: Path, tmp_path: Path, ids: list[str]) -> Path:
+    tree = tmp_path / "zod"
+    shutil.copytree(root, tree)
+    frames = tree / "single_frames"
+    jpeg = next((frames / ids[0] / "camera_front_blur").glob("*.jpg"))
+    jpeg.write_bytes(jpeg.read_bytes()[:200])
+    (frames / ids[1] / "metadata.json").unlink()
+    (frames / ids[2] / "annotations" / "object_detection.json").write_text("{not json")
+    return tree
+
+
+def test_bad_frames_are_skipped_with_reasons(small_build_config, small_zod_tree, tmp_path):
+    root, ids = small_zod_tree
+    tree = _corrupt_tree(root, tmp_path, ids)
+    wanted = ids + ["999999"]
+    report = build_zod(tmp_path / "out", small_build_config, zod_root=tree, frames=wanted)
+    skipped = {s["frame_id"]: s for s in report["skipped"]}
+    assert set(skipped) == {ids[0], ids[1], ids[2], "999999"}
+    assert skipped[ids[0]]["file"].endswith(".jpg") and "camera image" in skipped[ids[0]]["reason"]
+    assert skipped[ids[1]]["file"].endswith("metadata.json")
+    assert skipped[ids[2]]["file"].endswith("object_detection.json")
+    assert "not in the ZOD index" in skipped["999999"]["reason"]
+    assert report["built"] == len(ids) - 3
+    on_disk = json.loads((tmp_path / "out" / "build_report.json").read_text())
+    assert on_disk["skipped"] == report["skipped"]
+    assert not any("/tmp" in json.dumps(s) for s in report["skipped"])  # paths are relative to the root
+
+
+def test_refuses_another_config_unless_overwrite(small_build_config, built_zod_sam, small_zod_tree, tmp_path):
+    out, _ = built_zod_sam
+    root, _ = small_zod_tree
+    target = tmp_path / "copy"
+    shutil.copytree(out, target)
+    other = small_build_config.model_copy(update={"split_seed": 5})
+    with pytest.raises(BuildError, match="another config"):
+        build_zod(target, other, zod_root=root)
+    with pytest.raises(BuildError, match="already holds this build"):
+        build_zod(target, small_build_config, zod_root=root)
+    report = build_zod(target, other, zod_root=root, overwrite=True, geometries=("frames-384",))
+    assert not (target / "data" / "frames-768").exists()
+    assert json.loads((target / "manifest.json").read_text())["config"]["split_seed"] == 5
+    assert report["built"] > 0
+
+
+def test_verify_names_a_changed_file(built_zod_sam, tmp_path, small_zod_tree):
+    out, _ = built_zod_sam
+    target = tmp_path / "copy"
+    shutil.copytree(out, target)
+    shard = next((target / "data" / "frames-384").glob("train-*.parquet"))
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    problems = verify(target, small_zod_tree[0])
+    assert len(problems) == 1 and shard.name in problems[0]
+
+
+def test_stats_from_parquet_equal_build_time_counts(built_zod_sam):
+    out, report = built_zod_sam
+    measured = measure_table_one(out, "frames-384")
+    assert measured == report["table_one"]["rows"]
+    assert measured["all"]["frames"] == report["built"]
+    assert sum(measured["all"]["pixels"].values()) == report["built"] * 96 * 96
+    readme = (out / "README.md").read_text()
+    all_row = measured["all"]
+    assert f"| all | {all_row['frames']:,} | {all_row['pixels']['background']:,} (" in readme
+
+
+def test_pipeline_figures_exist(built_zod_sam):
+    out, _ = built_zod_sam
+    figures = sorted((out / "figures").glob("*.png"))
+    assert figures
+    image = cv2.imread(str(figures[0]), cv2.IMREAD_UNCHANGED)
+    assert image.shape == (180, 3 * 320, 3)
+    assert f"figures/{figures[0].name}" in (out / "README.md").read_text()
+
+
+def test_generator_based_builder_yields_the_exported_rows(small_build_config, built_zod_sam, small_zod_tree, tmp_path):
+    import datasets
+
+    out, report = built_zod_sam
+    root, _ = small_zod_tree
+    exported = datasets.load_dataset(str(out), "frames-384", cache_dir=str(tmp_path / "exported"))
+    splits = {fid: split for split in exported for fid in exported[split]["frame_id"]}
+    source = ZodSource(root, small_build_config.source, small_build_config.lidar)
+    builder = ZodSam(
+        read_frame=source.read,
+        build_config=small_build_config,
+        predictor=make_predictor(small_build_config.predictor),
+        frame_splits=splits,
+        config_name="frames-384",
+        cache_dir=str(tmp_path / "builder"),
+    )
+    builder.download_and_prepare()
+    built = builder.as_dataset()
+    for split in exported:
+        assert built[split]["frame_id"] == exported[split]["frame_id"]
+        assert [np.asarray(i).tobytes() for i in built[split]["camera_label"]] == [
+            np.asarray(i).tobytes() for i in exported[split]["camera_label"]
+        ]

@@ -1,0 +1,118 @@
+"""The zod-sam CLI: help, one-line errors with exit code 2, kill -9 + --resume, verify and stats."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from zod_sam_dataset.cli import main, make_parser
+
+
+def test_cli_geometries_are_the_pipeline_geometries():
+    from zod_sam_dataset import cli, pipeline
+
+    assert cli.GEOMETRIES == pipeline.GEOMETRIES
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "zod_sam_dataset.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize(
+    "argv", [[], ["synth"], ["synth", "zod"], ["build"], ["build", "zod"], ["merge"], ["verify"], ["stats"]]
+)
+def test_every_command_has_help(argv, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        make_parser().parse_args([*argv, "--help"])
+    assert exit_info.value.code == 0
+    assert "usage: zod-sam" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["build", "zod", "OUT", "--zod-root", "/no/such/zod"], "--zod-root /no/such/zod is not a folder"),
+        (["build", "zod", "OUT", "--zod-root", ".", "--predictor", "sam"], "--sam-checkpoint"),
+        (["build", "zod", "OUT", "--frames", "/no/such/list.txt", "--zod-root", ".", "--predictor", "box"], "/no/such/list.txt"),
+        (["build", "zod", "OUT", "--config", "/no/such/config.yaml"], "/no/such/config.yaml"),
+        (["verify", "/no/such/dataset"], "no manifest.json"),
+        (["stats", "/no/such/dataset"], "no built frames-384"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_code_2(argv, fragment, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("zod-sam: error: ") and fragment in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("argv", [["build", "zod", "OUT", "--shard", "3/2"], ["build", "zod", "OUT", "--num-proc", "0"], ["frobnicate"]])
+def test_bad_usage_exits_2(argv, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert "error:" in capsys.readouterr().err
+
+
+def test_bad_config_field_is_named_without_traceback(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("prompts:\n  top_k: 0\n")
+    done = _cli("build", "zod", str(tmp_path / "out"), "--zod-root", str(tmp_path), "--config", str(bad))
+    assert done.returncode == 2
+    assert "prompts.top_k" in done.stderr and "Traceback" not in done.stderr
+
+
+def _batch_records(out: Path) -> list[Path]:
+    return list((out / "_work" / "batches").glob("*.json")) if (out / "_work" / "batches").is_dir() else []
+
+
+def test_sigkill_then_resume_gives_the_uninterrupted_bytes(built_zod_sam, small_zod_tree, small_build_config_file, tmp_path):
+    reference, _ = built_zod_sam
+    root, _ = small_zod_tree
+    out = tmp_path / "killed"
+    argv = [sys.executable, "-m", "zod_sam_dataset.cli", "build", "zod", str(out), "--zod-root", str(root)]
+    argv += ["--config", str(small_build_config_file), "--batch-frames", "1"]
+    process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not _batch_records(out) and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait(timeout=30)
+    assert not (out / "manifest.json").exists(), "the build finished before it could be killed"
+    committed = len(_batch_records(out))
+    assert 1 <= committed < 6
+
+    refused = _cli("build", "zod", str(out), "--zod-root", str(root), "--config", str(small_build_config_file))
+    assert refused.returncode == 2 and "--resume" in refused.stderr
+
+    resumed = _cli("build", "zod", str(out), "--zod-root", str(root), "--config", str(small_build_config_file), "--resume")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "built 6 of 6 frames" in resumed.stdout
+    assert _files(out) == _files(reference)
+
+
+def test_verify_and_stats_commands(built_zod_sam, tmp_path, capsys):
+    reference, report = built_zod_sam
+    out = tmp_path / "copy"
+    shutil.copytree(reference, out)
+    assert main(["verify", str(out)]) == 0
+    assert "match the manifest" in capsys.readouterr().out
+    target = tmp_path / "table.json"
+    assert main(["stats", str(out), "--json", str(target)]) == 0
+    printed = capsys.readouterr().out
+    assert "| condition | frames |" in printed and "| all |" in printed
+    assert json.loads(target.read_text())["rows"] == report["table_one"]["rows"]
+    (out / "README.md").write_text("changed\n")
+    assert main(["verify", str(out)]) == 1
+    assert "README.md" in capsys.readouterr().out
