@@ -9,17 +9,14 @@ import pytest
 
 from zod_sam_dataset.config import LidarConfig, ZodSourceConfig
 from zod_sam_dataset.sources.frame import FrameError
-from zod_sam_dataset.sources.synthetic_zod import write_synthetic_zod
 from zod_sam_dataset.sources.zod import SourceError, ZodSource
 
 MINI = ZodSourceConfig(version="mini")
 
 
 @pytest.fixture(scope="module")
-def tree(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("zod")
-    write_synthetic_zod(root, frames=3, seed=7, image_size=(640, 360), lidar_beams=16, lidar_azimuth_steps=256)
-    return root
+def tree(small_zod_tree) -> Path:
+    return small_zod_tree[0]
 
 
 def _copy(tree: Path, tmp_path: Path) -> Path:
@@ -28,10 +25,11 @@ def _copy(tree: Path, tmp_path: Path) -> Path:
     return target
 
 
-def test_reads_every_frame_with_the_devkit(tree):
+def test_reads_every_frame_with_the_devkit(tree, small_zod_tree):
+    small_ids = small_zod_tree[1]
     source = ZodSource(tree, MINI, LidarConfig())
     ids = source.frame_ids()
-    assert ids == sorted(ids) and len(ids) == 3
+    assert ids == sorted(ids) and ids == small_ids
     frame = source.read(ids[0])
     assert frame.image.shape == (360, 640, 3) and frame.image.dtype == np.uint8
     assert frame.boxes.shape == (len(frame.classes), 4)
