@@ -2,11 +2,12 @@
 
 A frame: 3 sweeps x 250k points of a VLS-128-like scan (128 beams over -25..+15 deg, ground returns
 below the horizon, objects and buildings above it), a 3848x2168 fisheye front camera, 1363x768
-output. Measured: the median time and the tracemalloc peak of :func:`lidar_products`, and, as the
-baseline, a straightforward per-point / per-pixel Python loop of the same rules, timed on a subset
-of points and of rows and extrapolated linearly to the whole frame.
+output. Measured: median / min wall time and median CPU time of :func:`lidar_products` and of its two
+halves (projection + rasterisation, labels), the tracemalloc peak, and, as the baseline, a
+straightforward per-point (projection, z-buffer) and per-pixel (labels) Python loop of the same rules,
+timed on a subset of points and of rows and extrapolated linearly to the whole frame.
 
-    python benchmarks/bench_lidar.py [--repeats 15] [--loop-points 20000] [--loop-rows 12]
+    python benchmarks/bench_lidar.py [--repeats 15] [--loop-points 20000] [--loop-rows 8]
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 import torch
 
 from zod_sam_dataset.config import LidarConfig
-from zod_sam_dataset.lidar import lidar_products
+from zod_sam_dataset.lidar import lidar_labels, lidar_products, project_to_camera, rasterise
 from zod_sam_dataset.sources.frame import CameraCalibration
 
 OUTPUT_SIZE = (1363, 768)
@@ -114,11 +115,26 @@ def loop_label_rows(lidar_image: np.ndarray, sam_label: np.ndarray, rows: int, c
     return out
 
 
+def timed(function, repeats: int) -> dict:
+    """Median / min wall time and median process (CPU) time of ``function()`` in ms."""
+    wall, cpu = [], []
+    for _ in range(repeats):
+        wall_start, cpu_start = time.perf_counter(), time.process_time()
+        function()
+        wall.append(time.perf_counter() - wall_start)
+        cpu.append(time.process_time() - cpu_start)
+    return {
+        "median_ms": round(statistics.median(wall) * 1e3, 2),
+        "min_ms": round(min(wall) * 1e3, 2),
+        "median_cpu_ms": round(statistics.median(cpu) * 1e3, 2),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--loop-points", type=int, default=20_000)
-    parser.add_argument("--loop-rows", type=int, default=12)
+    parser.add_argument("--loop-rows", type=int, default=8)
     args = parser.parse_args()
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
@@ -132,24 +148,23 @@ def main() -> None:
     sam_label[330:470, 1100:1150] = 5
 
     products = lidar_products(points, calibration, sam_label, config)
-    times = []
-    for _ in range(args.repeats):
-        start = time.perf_counter()
-        lidar_products(points, calibration, sam_label, config)
-        times.append(time.perf_counter() - start)
+    whole = timed(lambda: lidar_products(points, calibration, sam_label, config), args.repeats)
+    point_stages = timed(
+        lambda: rasterise(project_to_camera(points, calibration, config), calibration.image_size, OUTPUT_SIZE, config),
+        args.repeats,
+    )
+    label_stage = timed(lambda: lidar_labels(products.image, sam_label, config), args.repeats)
     tracemalloc.start()
     lidar_products(points, calibration, sam_label, config)
     peak_bytes = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
 
-    start = time.perf_counter()
+    start = time.process_time()
     loop_points(points[: args.loop_points], calibration, config)
-    loop_points_s = (time.perf_counter() - start) * len(points) / args.loop_points
-    start = time.perf_counter()
+    loop_points_s = (time.process_time() - start) * len(points) / args.loop_points
+    start = time.process_time()
     loop_label_rows(products.image, sam_label, args.loop_rows, config)
-    loop_labels_s = (time.perf_counter() - start) * OUTPUT_SIZE[1] / args.loop_rows
-    median_s = statistics.median(times)
-    loop_s = loop_points_s + loop_labels_s
+    loop_labels_s = (time.process_time() - start) * OUTPUT_SIZE[1] / args.loop_rows
 
     print(
         json.dumps(
@@ -161,14 +176,18 @@ def main() -> None:
                 "output_size": list(OUTPUT_SIZE),
                 "threads": {"torch": torch.get_num_threads(), "cv2": cv2.getNumThreads()},
                 "repeats": args.repeats,
-                "median_ms": round(median_s * 1e3, 2),
-                "min_ms": round(min(times) * 1e3, 2),
+                "lidar_products": whole,
+                "project_and_rasterise": point_stages,
+                "lidar_labels": label_stage,
                 "peak_tracemalloc_mib": round(peak_bytes / 2**20, 1),
-                "loop_baseline_s": round(loop_s, 2),
-                "loop_baseline_points_s": round(loop_points_s, 2),
-                "loop_baseline_labels_s": round(loop_labels_s, 2),
                 "loop_extrapolated_from": {"points": args.loop_points, "label_rows": args.loop_rows},
-                "speedup_vs_loop": round(loop_s / median_s, 1),
+                "loop_points_cpu_s": round(loop_points_s, 2),
+                "loop_labels_cpu_s": round(loop_labels_s, 2),
+                "cpu_speedup_points_vs_loop": round(loop_points_s * 1e3 / point_stages["median_cpu_ms"], 1),
+                "cpu_speedup_labels_vs_loop": round(loop_labels_s * 1e3 / label_stage["median_cpu_ms"], 1),
+                "cpu_speedup_products_vs_loop": round(
+                    (loop_points_s + loop_labels_s) * 1e3 / whole["median_cpu_ms"], 1
+                ),
             },
             indent=2,
         )

@@ -221,8 +221,12 @@ def project_to_camera(
 def _channel_bytes(values: np.ndarray, value_range: tuple[float, float]) -> np.ndarray:
     """(N,) float -> (N,) uint8: linear over ``value_range``, clipped to [0, 1], x255, truncated."""
     low, high = value_range
-    unit = np.clip((values.astype(np.float64) - low) / (high - low), 0.0, 1.0)
-    return (unit * 255.0).astype(np.uint8)
+    unit = values.astype(np.float64)
+    unit -= low
+    unit /= high - low
+    np.clip(unit, 0.0, 1.0, out=unit)
+    unit *= 255.0
+    return unit.astype(np.uint8)
 
 
 def rasterise(
@@ -267,12 +271,12 @@ def rasterise(
     candidates = np.flatnonzero(depth == nearest_depth[pixel]).astype(np.int32)
     owner = np.full(out_height * out_width, count, dtype=np.int32)
     np.minimum.at(owner, pixel[candidates], candidates)
-    winners = owner[owner < count]
+    winners = candidates[owner[pixel[candidates]] == candidates]
 
     flat = image.reshape(-1, 3)
-    xyz = projected.xyz[winners]
+    winner_pixel = pixel[winners]
     for channel, value_range in enumerate((config.x_range, config.y_range, config.z_range)):
-        flat[pixel[winners], channel] = _channel_bytes(xyz[:, channel], value_range)
+        flat[:, channel][winner_pixel] = _channel_bytes(projected.xyz[:, channel][winners], value_range)
     return image, points
 
 
