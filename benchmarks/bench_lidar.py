@@ -5,7 +5,8 @@ below the horizon, objects and buildings above it), a 3848x2168 fisheye front ca
 output. Measured: median / min wall time and median CPU time of :func:`lidar_products` and of its two
 halves (projection + rasterisation, labels), the tracemalloc peak, and, as the baseline, a
 straightforward per-point (projection, z-buffer) and per-pixel (labels) Python loop of the same rules,
-timed on a subset of points and of rows and extrapolated linearly to the whole frame.
+timed (CPU time) on a subset of points and of rows and extrapolated linearly to the whole frame.
+Speedups use CPU times, which a machine shared with other jobs disturbs far less than wall times.
 
     python benchmarks/bench_lidar.py [--repeats 15] [--loop-points 20000] [--loop-rows 8]
 """

@@ -131,10 +131,35 @@ def test_on_axis_point_projects_to_the_principal_point():
     np.testing.assert_array_equal(uv, [[intrinsics[0, 2], intrinsics[1, 2]]] * 2)
     with np.errstate(invalid="ignore"):
         assert np.isnan(project_3d_to_2d_kannala(on_axis, intrinsics, calibration.distortion)).all()  # unguarded
-    near_axis = on_axis + [1e-9, -1e-9, 0.0]
-    np.testing.assert_allclose(
-        uv, project_3d_to_2d_kannala(near_axis, intrinsics, calibration.distortion), rtol=0, atol=1e-6
+    for offset in (1e-12, 1e-6, 1e-4):  # metres off the axis
+        near_axis = on_axis + [offset, -offset, 0.0]
+        np.testing.assert_allclose(
+            kannala_brandt(near_axis, intrinsics, calibration.distortion),
+            project_3d_to_2d_kannala(near_axis, intrinsics, calibration.distortion),
+            rtol=0,
+            atol=1e-6,
+        )
+
+
+def test_margin_cut_is_half_open_at_ten_pixels():
+    """Undistorted camera, identity lidar->camera: points aimed at u (or v) just inside / outside the margin."""
+    width, height, focal = 3848, 2168, 1800.0
+    calibration = CameraCalibration(
+        intrinsics=np.array([[focal, 0, width / 2], [0, focal, height / 2], [0, 0, 1]]),
+        distortion=np.zeros(4),
+        extrinsics=np.eye(4),
+        lidar_extrinsics=np.eye(4),
+        image_size=(width, height),
+        field_of_view=(170.0, 170.0),
     )
+    targets_u = np.array([9.99, 10.01, width - 10.01, width - 9.99])
+    targets_v = np.array([9.99, 10.01, height - 10.01, height - 9.99])
+    along_u = np.column_stack([np.tan((targets_u - width / 2) / focal), np.zeros(4), np.ones(4)])
+    along_v = np.column_stack([np.zeros(4), np.tan((targets_v - height / 2) / focal), np.ones(4)])
+    points = np.concatenate([along_u, along_v]).astype(np.float32)
+    projected = project_to_camera(points, calibration, CONFIG)
+    np.testing.assert_array_equal(projected.xyz, points[[1, 2, 5, 6]])
+    np.testing.assert_allclose(projected.uv[:, 0], [10.01, width - 10.01, width / 2, width / 2], atol=1e-3)
 
 
 @pytest.mark.parametrize("field_of_view", [(120.0, 67.0), (179.0, 90.0), (200.0, 181.0)])
