@@ -10,8 +10,9 @@ Three pure stages over numpy arrays, each one vectorised pass (no Python loop ov
 
 :func:`lidar_products` chains them for the pipeline.
 
-Precision: the cheap cuts (z > 0, field of view as ``|x| < tan(h/2) z``) run in float32 on all points;
-the projection runs in float64 on the survivors only, so ``uv`` equals the devkit's projection of the
+Precision: the LiDAR -> camera transform and the cheap cuts (z > 0 on all points, then the field of
+view as ``|x| < tan(h/2) z`` on those in front) run in float32; the projection runs in float64 on the
+survivors only, so ``uv`` equals the devkit's projection of the
 returned ``xyz`` to ~1e-9 px. Points within a relative 1e-5 band of a field-of-view edge are decided
 with the devkit's own test (``atan2`` in degrees, float64), so the kept set equals
 ``zod.utils.geometry.get_points_in_camera_fov`` applied to ``xyz``.
