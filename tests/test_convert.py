@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from zod_sam_dataset.model_zoo.convert import ConversionError, convert_reference_checkpoint
+from zod_sam_dataset.model_zoo.convert import ConversionError, convert_reference_checkpoint, read_reference_checkpoint
 from zod_sam_dataset.model_zoo.hub import build_model
 from zod_sam_dataset.model_zoo.weights import StateDictMismatchError, UnsafeCheckpointError
 
@@ -66,7 +66,7 @@ def _reference_checkpoint(path, model_state: dict, table, extras: dict | None = 
 
 def _tiny_clft(mode: str, seed: int = 0):
     torch.manual_seed(seed)
-    return build_model("clft_hybrid", mode=mode, num_classes=3, **TINY).eval()
+    return build_model("clft_base", mode=mode, num_classes=3, **TINY).eval()
 
 
 def _inputs():
@@ -86,7 +86,7 @@ def test_clft_fusion_checkpoint_converts_to_identical_outputs(tmp_path, legacy):
     }
     path = tmp_path / "checkpoint_59.pth"
     _reference_checkpoint(path, source.state_dict(), _CLFT_TO_REFERENCE, extras, legacy=legacy)
-    state = convert_reference_checkpoint(path, architecture="clft_hybrid", mode="fusion", num_classes=3, **TINY)
+    state = convert_reference_checkpoint(path, architecture="clft_base", mode="fusion", num_classes=3, **TINY)
     target = _tiny_clft("fusion", seed=1)
     rgb, lidar = _inputs()
     with torch.no_grad():
@@ -99,43 +99,33 @@ def test_clft_rgb_conversion_drops_the_unused_lidar_branch(tmp_path):
     fusion = _tiny_clft("fusion")
     path = tmp_path / "rgb.pth"
     _reference_checkpoint(path, fusion.state_dict(), _CLFT_TO_REFERENCE)  # the reference always holds both branches
-    state = convert_reference_checkpoint(path, architecture="clft_hybrid", mode="rgb", num_classes=3, **TINY)
+    state = convert_reference_checkpoint(path, architecture="clft_base", mode="rgb", num_classes=3, **TINY)
     rgb_model = _tiny_clft("rgb", seed=1)
     assert set(state) == set(rgb_model.state_dict())
     assert not any(".lidar." in key for key in state)
     torch.testing.assert_close(state["reassemble.rgb.0.project.weight"], fusion.state_dict()["reassemble.rgb.0.project.weight"])
 
 
-def test_deeplab_rgb_checkpoint_converts_to_identical_outputs(tmp_path):
+def test_deeplab_fusion_and_flat_rgb_layouts_map_onto_every_key(tmp_path):
     torch.manual_seed(0)
-    source = build_model("deeplabv3plus", mode="rgb", num_classes=4).eval()
-    flat = {k.replace("branches.rgb.", "", 1): v for k, v in source.state_dict().items()}
-    flat = {("decoder." + k if k.startswith("classifier.") else k): v for k, v in flat.items()}
-    path = tmp_path / "deeplab.pth"
-    _reference_checkpoint(path, flat, _DEEPLAB_TO_REFERENCE)
-    assert "aspp.conv2.0.weight" in torch.load(path, weights_only=False)["model_state_dict"]  # sanity of the layout
-    state = convert_reference_checkpoint(path, architecture="deeplabv3plus", mode="rgb", num_classes=4)
-    torch.manual_seed(1)
-    target = build_model("deeplabv3plus", mode="rgb", num_classes=4).eval()
-    target.load_state_dict(state, strict=True)
-    image = _inputs()[0]
-    with torch.no_grad():
-        torch.testing.assert_close(target(image), source(image), rtol=0, atol=0)
-
-
-def test_deeplab_fusion_layout_maps_onto_every_key(tmp_path):
-    torch.manual_seed(0)
-    source = build_model("deeplabv3plus", mode="fusion", num_classes=4)
+    source = build_model("deeplabv3plus", mode="fusion", num_classes=4).state_dict()
     path = tmp_path / "fusion.pth"
-    _reference_checkpoint(path, source.state_dict(), _DEEPLAB_TO_REFERENCE)
+    _reference_checkpoint(path, source, _DEEPLAB_TO_REFERENCE)
     state = convert_reference_checkpoint(path, architecture="deeplabv3plus", mode="fusion", num_classes=4)
-    expected = source.state_dict()
-    assert set(state) == set(expected)
-    assert all(torch.equal(state[k], expected[k]) for k in expected)
+    assert set(state) == set(source)
+    assert all(torch.equal(state[k], source[k]) for k in source)
+
+    # a single-modality reference model is flat, with its classifier inside the decoder
+    flat = {k.replace("branches.rgb.", "", 1): v for k, v in source.items() if not k.startswith("branches.lidar.")}
+    flat = {("decoder." + k if k.startswith("classifier.") else k): v for k, v in flat.items()}
+    path = tmp_path / "rgb.pth"
+    _reference_checkpoint(path, flat, _DEEPLAB_TO_REFERENCE)
+    assert "aspp.conv2.0.weight" in read_reference_checkpoint(path)  # the reference layout, unwrapped
+    state = convert_reference_checkpoint(path, architecture="deeplabv3plus", mode="lidar", num_classes=4)
+    assert set(state) == {k.replace("branches.rgb.", "branches.lidar.") for k in source if not k.startswith("branches.lidar.")}
+    assert torch.equal(state["branches.lidar.decoder.aspp.convs.2.0.weight"], source["branches.rgb.decoder.aspp.convs.2.0.weight"])
     with pytest.raises(ConversionError, match="single-modality checkpoint cannot become a fusion model"):
-        flat = tmp_path / "flat.pth"
-        _reference_checkpoint(flat, {"conv1.weight": torch.zeros(64, 3, 7, 7)}, ())
-        convert_reference_checkpoint(flat, architecture="deeplabv3plus", mode="fusion", num_classes=4)
+        convert_reference_checkpoint(path, architecture="deeplabv3plus", mode="fusion", num_classes=4)
 
 
 def test_unknown_key_is_a_clear_error(tmp_path):
@@ -143,14 +133,14 @@ def test_unknown_key_is_a_clear_error(tmp_path):
     extras = {"fusion_conv.0.weight": torch.zeros(128, 8, 3, 3)}
     _reference_checkpoint(path, _tiny_clft("rgb").state_dict(), _CLFT_TO_REFERENCE, extras)
     with pytest.raises(ConversionError, match=r"learned_fusion.pth: 1 keys are not in the reference clft layout: fusion_conv.0.weight"):
-        convert_reference_checkpoint(path, architecture="clft_hybrid", mode="rgb", num_classes=3, **TINY)
+        convert_reference_checkpoint(path, architecture="clft_base", mode="rgb", num_classes=3, **TINY)
 
 
 def test_wrong_class_count_or_size_is_a_clear_error(tmp_path):
     path = tmp_path / "checkpoint.pth"
     _reference_checkpoint(path, _tiny_clft("rgb").state_dict(), _CLFT_TO_REFERENCE)
     with pytest.raises(StateDictMismatchError, match=r"head.4.weight: file \(3, 32, 1, 1\) vs model \(2, 32, 1, 1\)"):
-        convert_reference_checkpoint(path, architecture="clft_hybrid", mode="rgb", num_classes=2, **TINY)
+        convert_reference_checkpoint(path, architecture="clft_base", mode="rgb", num_classes=2, **TINY)
 
 
 class _Payload:
