@@ -220,6 +220,9 @@ def assemble(out: str | Path, plan: BuildPlan, work_dirs: Sequence[Path], input_
     records = [r for _, _, recs in batches for r in recs]
     built = {r["frame_id"]: r for r in records if r["status"] == "built"}
     skipped = [{k: r[k] for k in ("frame_id", "reason", "file")} for r in records if r["status"] == "skipped"]
+    if not built:
+        write_atomic(out / REPORT_NAME, dump_json({"planned": len(plan.frame_ids), "built": 0, "skipped": skipped}))
+        raise BuildError(f"none of the {len(plan.frame_ids)} frames could be built; reasons in {out / REPORT_NAME}")
     config = plan.build_config
     splits = assign_splits(
         {f: (r["condition"], r["classes"]) for f, r in built.items()},

@@ -133,12 +133,11 @@ def read_batch_records(work: Path, stem: str) -> list[dict]:
 
 
 def _relative_to(path: str | None, root: Path) -> str | None:
+    """``path`` relative to ``root`` (POSIX) when it lies under it, else as given; None stays None."""
     if path is None:
         return None
-    try:
-        return Path(os.path.relpath(path, root)).as_posix() if Path(path).is_absolute() else Path(path).as_posix()
-    except ValueError:
-        return str(path)
+    relative = os.path.relpath(os.path.abspath(path), os.path.abspath(root))
+    return Path(path).as_posix() if relative.startswith("..") else Path(relative).as_posix()
 
 
 class BatchWorker:

@@ -81,7 +81,7 @@ def test_sigkill_then_resume_gives_the_uninterrupted_bytes(built_zod_sam, small_
     reference, _ = built_zod_sam
     root, _ = small_zod_tree
     out = tmp_path / "killed"
-    argv = [sys.executable, "-m", "zod_sam_dataset.cli", "build", "zod", str(out), "--zod-root", str(root)]
+    argv = [sys.executable, "-m", "zod_sam_dataset.cli", "build", "zod", str(out), "--zod-root", str(root), "--frames", "all"]
     argv += ["--config", str(small_build_config_file), "--batch-frames", "1"]
     process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
@@ -93,10 +93,10 @@ def test_sigkill_then_resume_gives_the_uninterrupted_bytes(built_zod_sam, small_
     committed = len(_batch_records(out))
     assert 1 <= committed < 6
 
-    refused = _cli("build", "zod", str(out), "--zod-root", str(root), "--config", str(small_build_config_file))
+    refused = _cli("build", "zod", str(out), "--zod-root", str(root), "--frames", "all", "--config", str(small_build_config_file))
     assert refused.returncode == 2 and "--resume" in refused.stderr
 
-    resumed = _cli("build", "zod", str(out), "--zod-root", str(root), "--config", str(small_build_config_file), "--resume")
+    resumed = _cli("build", "zod", str(out), "--zod-root", str(root), "--frames", "all", "--config", str(small_build_config_file), "--resume")
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert "built 6 of 6 frames" in resumed.stdout
     assert _files(out) == _files(reference)

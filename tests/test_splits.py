@@ -93,9 +93,18 @@ def test_stratified_split_is_seeded_and_order_independent():
     assert Counter(other.values()) == Counter(first.values())
 
 
-def test_every_split_gets_a_frame_of_a_three_frame_stratum():
-    assignment = stratified_split(["000001", "000002", "000003"], ["snow"] * 3, [[2]] * 3)
-    assert sorted(assignment.values()) == sorted(SPLITS)
+def test_every_split_gets_a_frame_of_a_four_frame_stratum():
+    for seed in range(5):
+        assignment = stratified_split(["000001", "000002", "000003", "000004"], ["snow"] * 4, [[2]] * 4, seed=seed)
+        assert Counter(assignment.values()) == {"train": 2, "validation": 1, "test": 1}
+
+
+def test_singleton_strata_are_spread_over_the_splits():
+    ids = [f"{i:06d}" for i in range(8)]
+    conditions = ["day_fair", "day_rain", "night_fair", "night_rain", "snow", "day_fair", "day_rain", "snow"]
+    classes = [[2], [2], [2], [2], [2], [2, 4], [2, 3], [2, 5]]
+    assignment = stratified_split(ids, conditions, classes, seed=0)
+    assert Counter(assignment.values()) == {"train": 4, "validation": 2, "test": 2}
 
 
 def test_stratum_key_is_the_rarest_class():

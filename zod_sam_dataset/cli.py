@@ -18,6 +18,7 @@ from .splits import FrameListError, read_frame_list
 #: The output geometries (equal to ``pipeline.GEOMETRIES``; kept here so ``--help`` need not import torch).
 GEOMETRIES: tuple[str, ...] = ("frames-768", "frames-384")
 
+SHOWN_SKIPS = 10
 EXIT_USAGE = 2
 EXIT_MISMATCH = 1
 
@@ -94,7 +95,7 @@ def cmd_build_zod(args: argparse.Namespace) -> int:
     config = _build_config(args, default_backend="grabcut" if synthetic else "sam")
     if args.frames == "curated" or (args.frames is None and not synthetic):
         frames = "curated"
-    elif args.frames is None:
+    elif args.frames in (None, "all"):
         frames = None
     else:
         frames = read_frame_list(args.frames)
@@ -141,9 +142,11 @@ def _synthetic_version(zod_root: Path) -> str:
 def _print_build_summary(out: str, report: dict) -> None:
     splits = ", ".join(f"{s} {n}" for s, n in report["splits"].items())
     print(f"built {report['built']} of {report['planned']} frames into {out} ({splits}); {len(report['skipped'])} skipped")
-    for skip in report["skipped"]:
+    for skip in report["skipped"][:SHOWN_SKIPS]:
         where = f" ({skip['file']})" if skip["file"] else ""
         print(f"  skipped {skip['frame_id']}{where}: {skip['reason']}")
+    if len(report["skipped"]) > SHOWN_SKIPS:
+        print(f"  ... {len(report['skipped']) - SHOWN_SKIPS} more in {Path(out) / 'build_report.json'}")
 
 
 def cmd_merge(args: argparse.Namespace) -> int:
@@ -186,7 +189,8 @@ def _add_build_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zod-root", help="ZOD Frames root; omitted: the embedded synthetic tree + grabcut")
     parser.add_argument("--version", choices=("mini", "full"), help="ZOD index version (default: config, full)")
     parser.add_argument(
-        "--frames", help="'curated' (the shipped lists; default for real ZOD) or a file of 6-digit ids, one a line"
+        "--frames", help="'curated' (the shipped lists and split; default with --zod-root), 'all' (every frame of the tree; "
+        "default without), or a file of 6-digit ids, one a line"
     )
     parser.add_argument("--predictor", choices=("sam", "grabcut", "box"), help="mask predictor (default sam; grabcut without --zod-root)")
     parser.add_argument("--sam-checkpoint", help="SAM checkpoint .pth")

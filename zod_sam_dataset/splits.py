@@ -116,16 +116,16 @@ def stratified_split(
         seed: seed of the per-stratum shuffle.
 
     Returns:
-        frame id -> split name. Inside each stratum of n frames, shuffled with the seed, the frame at
-        position k goes to the split whose cumulative-fraction interval holds (k + 0.5) / n, so each
-        stratum is split in proportion (every split gets a frame of any stratum of >= 3 frames with the
-        default fractions).
+        frame id -> split name. Strata (in a seeded order) are laid end to end, each shuffled with the
+        seed; walking that sequence, every frame goes to the split furthest below its target share of
+        the frames so far (ties: train, validation, test). So every prefix, and hence every stratum,
+        is split in proportion to within one frame, and small strata are spread over the splits.
     """
     if not (len(frame_ids) == len(conditions) == len(class_sets)):
         raise ValueError("frame_ids, conditions and class_sets must have the same length")
     if len(set(frame_ids)) != len(frame_ids):
         raise ValueError("frame_ids must be unique")
-    if any(f < 0 for f in fractions) or abs(sum(fractions) - 1.0) > 1e-9 or len(fractions) != len(SPLITS):
+    if len(fractions) != len(SPLITS) or any(f < 0 for f in fractions) or abs(sum(fractions) - 1.0) > 1e-9:
         raise ValueError(f"fractions must be three non-negative numbers summing to 1, got {fractions}")
     order = np.argsort(np.asarray(frame_ids, dtype=str), kind="stable")
     ids = [frame_ids[i] for i in order]
@@ -134,14 +134,18 @@ def stratified_split(
     for frame_id, key in zip(ids, keys):
         strata.setdefault(key, []).append(frame_id)
     rng = np.random.default_rng(seed)
-    bounds = np.cumsum(fractions)[:-1]
+    sorted_keys = sorted(strata)
+    sequence = []
+    for k in rng.permutation(len(sorted_keys)):
+        members = strata[sorted_keys[k]]
+        sequence += [members[i] for i in rng.permutation(len(members))]
+    targets = np.asarray(fractions, dtype=np.float64)
+    taken = np.zeros(len(SPLITS), dtype=np.float64)
     assignment: dict[str, str] = {}
-    for key in sorted(strata):
-        members = strata[key]
-        shuffled = [members[i] for i in rng.permutation(len(members))]
-        positions = (np.arange(len(shuffled)) + 0.5) / len(shuffled)
-        split_index = np.searchsorted(bounds, positions, side="right")
-        assignment.update((frame_id, SPLITS[s]) for frame_id, s in zip(shuffled, split_index))
+    for position, frame_id in enumerate(sequence, start=1):
+        split = int(np.argmax(targets * position - taken))
+        taken[split] += 1
+        assignment[frame_id] = SPLITS[split]
     return assignment
 
 
