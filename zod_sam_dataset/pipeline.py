@@ -84,7 +84,7 @@ def _render_768(frame: RawFrame, annotation: FrameAnnotation, config: ZodBuildCo
     }
     if frame.lidar_points is not None:
         try:
-            products = lidar_products(frame.lidar_points, frame.calibration, sam_label, config.lidar, frame_id=frame.frame_id)
+            products = lidar_products(frame.lidar_points, frame.calibration, sam_label, config.lidar)
         except ValueError as error:
             raise FrameError(frame.frame_id, str(error)) from None
         example.update(lidar_label=products.label, lidar_image=products.image, lidar_points=products.points)

@@ -60,7 +60,7 @@ class ZodSource:
 
         anonymization = Anonymization.BLUR if self.config.anonymization == "blur" else Anonymization.DNAT
         try:
-            camera_frame = info.get_key_camera_frame(Camera.FRONT, anonymization=anonymization)
+            camera_frame = info.get_key_camera_frame(anonymization=anonymization, camera=Camera.FRONT)
         except Exception as error:
             raise FrameError(frame_id, f"no key front-camera frame ({error})") from None
         image = self._guarded(frame_id, camera_frame.filepath, "camera image", camera_frame.read, files)
