@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .raycast import Box, intersect_box, intersect_ground
+from .raycast import Box, intersect_box, intersect_ground, may_hit
 from .sensors import SensorRig, ego_pose, firing_time_offsets_us, lidar_directions
 from .world import MARKING, ROAD, SIDEWALK, VERGE, Scene, ground_material
 
@@ -90,7 +90,7 @@ def scan_sweep(scene: Scene, rig: SensorRig, time_offset_s: float, rng: np.rando
             rays = _angular_window(part, rig, world_to_lidar)
             if rays is None:
                 continue
-            part_distance, _ = intersect_box(origin, directions[rays], part)
+            part_distance = intersect_box(origin, directions[rays], part)
             closer = part_distance < distance[rays]
             distance[rays[closer]] = part_distance[closer]
             hits[rays[closer]] = index
@@ -134,10 +134,10 @@ def _hidden_from(viewpoint: np.ndarray, points: np.ndarray, owners: np.ndarray, 
     directions = (offsets / length[:, None]).astype(np.float32)
     hidden = np.zeros(len(points), dtype=bool)
     for index, obj in enumerate(scene.objects, start=1):
-        others = np.flatnonzero(owners != index)
         for part in obj.parts:
-            distance, _ = intersect_box(viewpoint, directions[others], part)
-            hidden[others] |= distance < length[others] - _OCCLUSION_TOLERANCE_M
+            rays = np.flatnonzero((owners != index) & may_hit(viewpoint, directions, part, length))
+            distance = intersect_box(viewpoint, directions[rays], part)
+            hidden[rays] |= distance < length[rays] - _OCCLUSION_TOLERANCE_M
     return hidden
 
 

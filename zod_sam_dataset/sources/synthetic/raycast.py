@@ -40,7 +40,7 @@ class Box:
         return (start + fractions * (end - start)).reshape(-1, 3)
 
 
-def intersect_box(origin: np.ndarray, directions: np.ndarray, box: Box) -> tuple[np.ndarray, np.ndarray]:
+def intersect_box(origin: np.ndarray, directions: np.ndarray, box: Box) -> np.ndarray:
     """Nearest entry of rays into an oriented box (slab test); the origin must lie outside the box.
 
     Args:
@@ -48,10 +48,33 @@ def intersect_box(origin: np.ndarray, directions: np.ndarray, box: Box) -> tuple
         directions: (N, 3) float32 unit ray directions (world).
         box: the box.
     Returns:
-        distance: (N,) float32 ray parameter of the entry point, ``inf`` where the ray misses.
-        face: (N,) int8 entry face, ``2 * axis + (direction component along the axis > 0)``: the face
-            whose outward normal is ``-sign(d_axis) * rotation[:, axis]``.
+        (N,) float32 ray parameter of the entry point, ``inf`` where the ray misses.
     """
+    t_near, t_far, _ = _slabs(origin, directions, box)
+    entry = t_near.max(axis=1)
+    hit = (entry <= t_far.min(axis=1)) & (entry > 0)
+    return np.where(hit, entry, np.float32(np.inf)).astype(np.float32)
+
+
+def intersect_box_faces(origin: np.ndarray, directions: np.ndarray, box: Box) -> tuple[np.ndarray, np.ndarray]:
+    """Like :func:`intersect_box`, plus the entry face of every ray.
+
+    Returns:
+        distance: (N,) float32, ``inf`` where the ray misses.
+        face: (N,) int8 ``2 * axis + (direction component along the axis > 0)``: the face whose outward
+            normal is ``-sign(d_axis) * rotation[:, axis]`` (see :func:`face_normals`).
+    """
+    t_near, t_far, local_directions = _slabs(origin, directions, box)
+    axis = np.argmax(t_near, axis=1)
+    rows = np.arange(len(axis))
+    entry = t_near[rows, axis]
+    hit = (entry <= t_far.min(axis=1)) & (entry > 0)
+    distance = np.where(hit, entry, np.float32(np.inf)).astype(np.float32)
+    return distance, (2 * axis + (local_directions[rows, axis] > 0)).astype(np.int8)
+
+
+def _slabs(origin: np.ndarray, directions: np.ndarray, box: Box) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per ray and box axis: near and far slab parameters (N, 3) and the box-frame directions (N, 3)."""
     local_origin = ((origin - box.center) @ box.rotation).astype(np.float32)
     local_directions = directions @ box.rotation.astype(np.float32)
     half = box.half_size.astype(np.float32)
@@ -59,15 +82,21 @@ def intersect_box(origin: np.ndarray, directions: np.ndarray, box: Box) -> tuple
         inverse = 1.0 / local_directions
         t_low = (-half - local_origin) * inverse
         t_high = (half - local_origin) * inverse
-    t_near = np.minimum(t_low, t_high)
-    t_far = np.maximum(t_low, t_high)
-    axis = np.argmax(t_near, axis=1)
-    entry = np.take_along_axis(t_near, axis[:, None], axis=1)[:, 0]
-    exit_ = t_far.min(axis=1)
-    hit = (entry <= exit_) & (entry > 0)
-    distance = np.where(hit, entry, np.float32(np.inf)).astype(np.float32)
-    positive = np.take_along_axis(local_directions, axis[:, None], axis=1)[:, 0] > 0
-    return distance, (2 * axis + positive).astype(np.int8)
+    return np.minimum(t_low, t_high), np.maximum(t_low, t_high), local_directions
+
+
+def may_hit(origin: np.ndarray, directions: np.ndarray, box: Box, max_distance: np.ndarray) -> np.ndarray:
+    """Cheap bounding-sphere pre-test: (N,) bool, False where a ray cannot reach ``box`` before ``max_distance``.
+
+    Args:
+        directions: (N, 3) float32 unit directions.
+        max_distance: (N,) ray lengths.
+    """
+    radius = float(np.linalg.norm(box.half_size))
+    offset = (box.center - origin).astype(np.float32)
+    along = directions @ offset
+    across_squared = float(offset @ offset) - along * along
+    return (across_squared < radius * radius) & (along > -radius) & (along - radius < max_distance)
 
 
 def face_normals(box: Box) -> np.ndarray:

@@ -12,13 +12,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .raycast import Box, face_normals, intersect_box, intersect_ground
+from .raycast import Box, face_normals, intersect_box_faces, intersect_ground
 from .sensors import SensorRig, project_to_image
 from .world import MARKING, ROAD, SIDEWALK, VERGE, Scene, WorldObject, ground_material
 
 _MAX_GROUND_DISTANCE = 400.0
 _MAX_VIEW_ANGLE = np.deg2rad(88.0)  # beyond it the fisheye polynomial is not used for regions of interest
 _ROI_MARGIN = 2  # pixels around the projected envelope
+_SKY_CODE = 4  # pixel code of the sky in the colour table (after the four ground materials)
 
 
 @dataclass(frozen=True)
@@ -120,7 +121,7 @@ def _trace_object(
             continue
         pv0, pv1, pu0, pu1 = window
         rays = directions[pv0:pv1, pu0:pu1].reshape(-1, 3)
-        hit_distance, hit_face = intersect_box(origin, rays, part)
+        hit_distance, hit_face = intersect_box_faces(origin, rays, part)
         local = (slice(pv0 - v0, pv1 - v0), slice(pu0 - u0, pu1 - u0))
         hit_distance, hit_face = hit_distance.reshape(pv1 - pv0, pu1 - pu0), hit_face.reshape(pv1 - pv0, pu1 - pu0)
         closer = hit_distance < distance[local]
@@ -128,17 +129,6 @@ def _trace_object(
         part_index[local][closer] = first_part + offset
         face[local][closer] = hit_face[closer]
     return (int(v0), int(v1), int(u0), int(u1)), distance, part_index, face
-
-
-def _shade_table(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """Per global part: albedo (P + 1, 3) and Lambert factor per entry face (P + 1, 6); row 0 unused."""
-    parts = [(part, obj.albedo[i]) for obj in scene.objects for i, part in enumerate(obj.parts)]
-    albedo = np.zeros((len(parts) + 1, 3), dtype=np.float32)
-    lambert = np.ones((len(parts) + 1, 6), dtype=np.float32)
-    for index, (part, colour) in enumerate(parts, start=1):
-        albedo[index] = colour
-        lambert[index] = 0.35 + 0.65 * np.clip(face_normals(part) @ scene.light_direction, 0.0, 1.0)
-    return albedo, lambert
 
 
 def render_camera(scene: Scene, rig: SensorRig, rays: np.ndarray, rng: np.random.Generator) -> CameraRender:
@@ -180,6 +170,21 @@ def render_camera(scene: Scene, rig: SensorRig, rays: np.ndarray, rng: np.random
     return CameraRender(image=image, instances=instances, full_pixels=full_pixels, extents=extents)
 
 
+def _colour_table(scene: Scene, look: _Look) -> np.ndarray:
+    """Base colour per pixel code: ground materials 0..3, sky 4, then 6 faces per part (Lambert-shaded).
+
+    Returns:
+        (5 + 6 P, 3) float32 RGB in [0, 1]; part p (1-based, scene order) face f is row 5 + 6 (p - 1) + f.
+    """
+    ground_light = 0.35 + 0.65 * max(scene.light_direction[2], 0.0)
+    rows = [np.array([look.ground[m] for m in (ROAD, MARKING, SIDEWALK, VERGE)]) * ground_light, np.array([look.sky_horizon])]
+    for obj in scene.objects:
+        for part, albedo in zip(obj.parts, obj.albedo):
+            lambert = 0.35 + 0.65 * np.clip(face_normals(part) @ scene.light_direction, 0.0, 1.0)
+            rows.append(lambert[:, None] * albedo[None, :])
+    return np.concatenate(rows).astype(np.float32)
+
+
 def _shade(
     scene: Scene,
     origin: np.ndarray,
@@ -189,28 +194,39 @@ def _shade(
     face_map: np.ndarray,
     rng: np.random.Generator,
 ) -> np.ndarray:
-    """Colour every pixel: sky gradient, ground materials, Lambert-shaded boxes, haze, light, noise."""
+    """Colour every pixel: ground materials, Lambert-shaded boxes, light and haze by distance, a sky
+    gradient, sensor noise. Works channel by channel on contiguous planes (fast).
+
+    Args:
+        directions: (H, W, 3) float32 ego-frame pixel rays; depth: (H, W) float32 (``inf`` for sky);
+        part_map: (H, W) int32 global part index (0: none); face_map: (H, W) int8 entry face.
+    Returns:
+        (H, W, 3) uint8 RGB.
+    """
     look = _look(scene)
-    albedo, lambert = _shade_table(scene)
     sky = ~np.isfinite(depth)
-    on_object = part_map > 0
     distance = np.where(sky, np.float32(0.0), depth)
-    on_ground = ~(sky | on_object)
-    ground_x = origin[0] + distance[on_ground] * directions[..., 0][on_ground]
-    ground_y = origin[1] + distance[on_ground] * directions[..., 1][on_ground]
-    palette = np.array([look.ground[m] for m in (ROAD, MARKING, SIDEWALK, VERGE)], dtype=np.float32)
-    colour = np.zeros(depth.shape + (3,), dtype=np.float32)
-    colour[on_ground] = palette[ground_material(ground_x, ground_y)] * np.float32(0.35 + 0.65 * max(scene.light_direction[2], 0.0))
-    parts = part_map[on_object]
-    colour[on_object] = albedo[parts] * lambert[parts, face_map[on_object]][:, None]
+    x0, y0 = np.float32(origin[0]), np.float32(origin[1])
+    code = ground_material(x0 + distance * directions[..., 0], y0 + distance * directions[..., 1]).astype(np.int32)
+    code[sky] = _SKY_CODE
+    np.copyto(code, _SKY_CODE + 6 * (part_map - 1) + 1 + face_map, where=part_map > 0)
+    table = _colour_table(scene, look) * np.float32(255.0)
     fog = 1.0 - np.exp(distance * np.float32(-1.0 / look.visibility_m))
     gain = (np.float32(look.brightness) + np.float32(look.headlights) * np.exp(distance * np.float32(-1.0 / 25.0))) * (1.0 - fog)
-    colour *= gain[..., None]
-    colour += fog[..., None] * np.array(look.haze, dtype=np.float32)
-    up = np.sqrt(np.clip(directions[..., 2][sky], 0.0, 1.0))[:, None]
-    colour[sky] = np.array(look.sky_horizon, dtype=np.float32) * (1.0 - up) + np.array(look.sky_zenith, dtype=np.float32) * up
-    colour += rng.standard_normal(depth.shape, dtype=np.float32)[..., None] * np.float32(look.noise)
-    np.multiply(colour, 255.0, out=colour)
-    np.add(colour, 0.5, out=colour)
-    np.clip(colour, 0.0, 255.0, out=colour)
-    return colour.astype(np.uint8)
+    gain[sky] = 1.0
+    up = np.where(sky, np.sqrt(np.clip(directions[..., 2], 0.0, 1.0)), np.float32(0.0))
+    noise = rng.random(depth.shape, dtype=np.float32)
+    noise -= np.float32(0.5)
+    noise *= np.float32(255.0 * look.noise * np.sqrt(12.0))  # uniform noise with standard deviation look.noise
+    noise += np.float32(0.5)  # rounding
+    gradient = (np.array(look.sky_zenith) - np.array(look.sky_horizon)) * 255.0
+    planes = []
+    for channel in range(3):
+        plane = table[:, channel][code]
+        plane *= gain
+        plane += fog * np.float32(look.haze[channel] * 255.0)
+        plane += up * np.float32(gradient[channel])
+        plane += noise
+        np.clip(plane, 0.0, 255.0, out=plane)
+        planes.append(plane.astype(np.uint8))
+    return np.stack(planes, axis=-1)

@@ -406,7 +406,7 @@ def ground_material(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     lateral = np.abs(y)
     material[lateral < SIDEWALK_HALF_WIDTH] = SIDEWALK
     material[lateral < ROAD_HALF_WIDTH] = ROAD
-    distance_to_line = np.minimum(np.abs(lateral - _LANE_LINES[0]), np.abs(lateral - _LANE_LINES[1]))
-    dashed = (np.mod(x, _DASH_PERIOD) < _DASH_LENGTH) | (lateral > 3.5)
-    material[(distance_to_line < _LINE_HALF_WIDTH) & dashed] = MARKING
+    on_line = np.minimum(np.abs(lateral - _LANE_LINES[0]), np.abs(lateral - _LANE_LINES[1])) < _LINE_HALF_WIDTH
+    painted = (lateral[on_line] > 3.5) | (np.mod(np.asarray(x)[on_line], _DASH_PERIOD) < _DASH_LENGTH)  # outer lines solid
+    material[on_line] = np.where(painted, MARKING, material[on_line])
     return material
