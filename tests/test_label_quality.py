@@ -1,0 +1,46 @@
+"""Label quality against the synthetic truth: GrabCut must beat the box lower bound by >= 5 mIoU points."""
+
+import numpy as np
+import pytest
+
+from zod_sam_dataset.config import PredictorConfig, ZodBuildConfig, ZodSourceConfig
+from zod_sam_dataset.metrics import confusion_matrix
+from zod_sam_dataset.predictors import make_predictor
+from zod_sam_dataset.quality import quality_summary, truth_confusion
+from zod_sam_dataset.sources.synthetic_zod import read_truth, write_synthetic_zod
+from zod_sam_dataset.sources.zod import ZodSource
+
+#: Day-fair frames of seed 0 (conditions cycle by frame number; 0, 5, 10 are day_fair).
+DAY_FAIR_FRAMES = (0, 5, 10)
+
+
+@pytest.fixture(scope="module")
+def day_tree(tmp_path_factory):
+    root = tmp_path_factory.mktemp("quality")
+    for number in DAY_FAIR_FRAMES:
+        write_synthetic_zod(root, frames=1, seed=0, first_frame_id=number, image_size=(1924, 1084), lidar_beams=4, lidar_azimuth_steps=32)
+    return root
+
+
+def _summary(root, backend):
+    config = ZodBuildConfig(source=ZodSourceConfig(version="mini"), predictor=PredictorConfig(backend=backend))
+    source = ZodSource(root, config.source)
+    matrices = truth_confusion(source, source.frame_ids(), lambda i: read_truth(root, i), config, make_predictor(config.predictor))
+    return matrices, quality_summary(matrices)
+
+
+def test_grabcut_beats_the_box_lower_bound_on_day_frames(day_tree):
+    box_matrices, box = _summary(day_tree, "box")
+    _, grabcut = _summary(day_tree, "grabcut")
+    assert set(box) == {"all", "day_fair"}
+    assert box["all"]["pixels"] == len(DAY_FAIR_FRAMES) * 1363 * 768
+    assert grabcut["all"]["miou"] >= box["all"]["miou"] + 5.0, (box["all"], grabcut["all"])
+    # The box labels are a real lower bound, not a degenerate one.
+    assert box["all"]["miou"] > 30.0
+    assert np.array_equal(box_matrices["all"], box_matrices["day_fair"])
+
+
+def test_perfect_prediction_scores_100():
+    truth = np.array([[0, 2, 2], [3, 4, 5]], dtype=np.uint8)
+    summary = quality_summary({"all": confusion_matrix(truth, truth, 6)})
+    assert summary["all"]["miou"] == 100.0 and summary["all"]["iou"]["sign"] == 100.0
