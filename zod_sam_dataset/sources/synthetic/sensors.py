@@ -130,12 +130,17 @@ def pixel_rays(rig: SensorRig) -> np.ndarray:
         (H, W, 3) float32 directions (the camera orientation of ``rig.camera_to_ego`` applied).
     """
     width, height = rig.image_size
-    u, v = np.meshgrid(np.arange(width, dtype=np.float64) + 0.5, np.arange(height, dtype=np.float64) + 0.5)
-    pixels = np.stack([u, v], axis=-1).reshape(-1, 1, 2)
-    normalised = cv2.fisheye.undistortPoints(pixels, rig.intrinsics, rig.distortion).reshape(height, width, 2)
-    rays = np.concatenate([normalised, np.ones((height, width, 1))], axis=-1)
-    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
-    return (rays @ rig.camera_to_ego[:3, :3].T).astype(np.float32)
+    pixels = np.empty((height, width, 2), dtype=np.float64)
+    pixels[..., 0] = np.arange(width) + 0.5
+    pixels[..., 1] = (np.arange(height) + 0.5)[:, None]
+    normalised = cv2.fisheye.undistortPoints(pixels.reshape(-1, 1, 2), rig.intrinsics, rig.distortion).reshape(height, width, 2)
+    x, y = normalised[..., 0].astype(np.float32), normalised[..., 1].astype(np.float32)
+    inverse_norm = 1.0 / np.sqrt(x * x + y * y + np.float32(1.0))
+    rotation = rig.camera_to_ego[:3, :3].astype(np.float32)
+    rays = np.empty((height, width, 3), dtype=np.float32)
+    for axis in range(3):  # ego component = rotation row . (x, y, 1) / norm, one plane at a time
+        rays[..., axis] = (rotation[axis, 0] * x + rotation[axis, 1] * y + rotation[axis, 2]) * inverse_norm
+    return rays
 
 
 def project_to_image(points_camera: np.ndarray, rig: SensorRig) -> np.ndarray:

@@ -312,6 +312,7 @@ def _facing(rng: np.random.Generator) -> float:
 _SLOTS = {
     "vehicle": _Slot((8.0, 85.0), _lane, _heading_along),
     "parked": _Slot((6.0, 60.0), _side(5.9, 6.3), lambda rng: float(rng.normal(0.0, 0.04))),
+    "beside": _Slot((5.0, 8.0), _side(5.9, 6.3), lambda rng: float(rng.normal(0.0, 0.04))),
     "crossing": _Slot((11.0, 15.0), lambda rng: float(rng.uniform(-3.0, 3.0)), lambda rng: float(rng.choice((-1, 1)) * np.pi / 2)),
     "pedestrian": _Slot((5.0, 45.0), _side(8.6, 10.3), lambda rng: float(rng.uniform(-np.pi, np.pi))),
     "crosswalk": _Slot((10.0, 30.0), lambda rng: float(rng.uniform(-6.0, 6.0)), lambda rng: float(rng.choice((-1, 1)) * np.pi / 2)),
@@ -327,10 +328,12 @@ _SLOTS = {
 
 
 def _population(rng: np.random.Generator, frame_number: int) -> list[tuple[str, str]]:
-    """(kind, slot) pairs to place, largest first; a crossing bus or truck every third frame (huge boxes)."""
+    """(kind, slot) pairs to place, largest first: a crossing bus or truck every third frame (huge
+    boxes), a car parked beside the ego (cut by the image border), traffic, people, signs, clutter."""
     wanted: list[tuple[str, str]] = []
     if frame_number % 3 == 0:
         wanted.append((str(rng.choice(("bus", "truck"))), "crossing"))
+    wanted.append((str(rng.choice(("car", "van"))), "beside"))  # cut by the image border
     vehicle_kinds = ("car", "car", "car", "van", "truck", "bus")
     wanted += [(str(rng.choice(vehicle_kinds)), "vehicle") for _ in range(rng.integers(3, 7))]
     wanted += [(str(rng.choice(("car", "car", "van"))), "parked") for _ in range(rng.integers(1, 4))]
