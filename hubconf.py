@@ -8,4 +8,14 @@ See ``model_zoo/hub.py`` for the arguments every entry point takes.
 
 dependencies = ["torch", "torchvision", "timm", "safetensors"]
 
-from model_zoo.hub import clft_base, clft_hybrid, clft_large, deeplabv3plus  # noqa: E402,F401
+from model_zoo.hub import (  # noqa: E402,F401
+    clft_base,
+    clft_hybrid,
+    clft_hybrid_human,
+    clft_hybrid_sign,
+    clft_hybrid_vehicle,
+    clft_large,
+    deeplabv3plus,
+    ensemble,
+    specialist,
+)

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from .clft import check_mode, modalities_of
-from .hub import ARCHITECTURES
+from .variants import get_variant
 from .weights import WeightsError, check_state_dict, torch_load_weights_only
 
 
@@ -125,10 +125,8 @@ _STATE_DICT_KEYS = ("model_state_dict", "state_dict")
 
 
 def family_of(architecture: str) -> str:
-    """The :data:`KEY_RULES` family of an entry-point architecture name (``clft_*`` -> ``clft``)."""
-    if architecture not in ARCHITECTURES:
-        raise ValueError(f"unknown architecture {architecture!r}; known: {', '.join(ARCHITECTURES)}")
-    return "clft" if architecture.startswith("clft_") else architecture
+    """The :data:`KEY_RULES` family (``clft`` or ``deeplabv3plus``) of a registered architecture name."""
+    return get_variant(architecture).family
 
 
 def read_reference_checkpoint(path: str | os.PathLike) -> dict[str, torch.Tensor]:
@@ -212,6 +210,6 @@ def convert_reference_checkpoint(
     except ConversionError as error:
         raise ConversionError(f"{path}: {error}") from None
     with torch.device("meta"):
-        target = ARCHITECTURES[architecture](mode=mode, num_classes=num_classes, pretrained_backbone=False, **overrides)
+        target = get_variant(architecture).build(mode=mode, num_classes=num_classes, pretrained_backbone=False, **overrides)
     check_state_dict(target, state, source=f"{path} (converted from the reference layout)")
     return state

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from zod_sam_dataset.model_zoo.convert import ConversionError, convert_reference_checkpoint, read_reference_checkpoint
-from zod_sam_dataset.model_zoo.hub import build_model
+from zod_sam_dataset.model_zoo.hub import create_model
 from zod_sam_dataset.model_zoo.weights import StateDictMismatchError, UnsafeCheckpointError
 
 TINY = {"img_size": 64, "encoder": {"embed_dim": 32, "depth": 4, "num_heads": 2, "hooks": (0, 1, 2, 3)}}
@@ -66,7 +66,7 @@ def _reference_checkpoint(path, model_state: dict, table, extras: dict | None = 
 
 def _tiny_clft(mode: str, seed: int = 0):
     torch.manual_seed(seed)
-    return build_model("clft_base", mode=mode, num_classes=3, **TINY).eval()
+    return create_model("clft_base", mode=mode, num_classes=3, **TINY).eval()
 
 
 def _inputs():
@@ -108,7 +108,7 @@ def test_clft_rgb_conversion_drops_the_unused_lidar_branch(tmp_path):
 
 def test_deeplab_fusion_and_flat_rgb_layouts_map_onto_every_key(tmp_path):
     torch.manual_seed(0)
-    source = build_model("deeplabv3plus", mode="fusion", num_classes=4).state_dict()
+    source = create_model("deeplabv3plus", mode="fusion", num_classes=4).state_dict()
     path = tmp_path / "fusion.pth"
     _reference_checkpoint(path, source, _DEEPLAB_TO_REFERENCE)
     state = convert_reference_checkpoint(path, architecture="deeplabv3plus", mode="fusion", num_classes=4)

@@ -1,0 +1,166 @@
+"""torch.hub entry points, loaded from this checkout with ``torch.hub.load(..., source="local")``."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import save_file
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = {"img_size": 64, "encoder": {"embed_dim": 32, "depth": 4, "num_heads": 2, "hooks": [0, 1, 2, 3]}}
+
+
+def hub_load(entry: str, **kwargs):
+    return torch.hub.load(str(REPO), entry, source="local", verbose=False, **kwargs)
+
+
+def _checkout_module(name: str):
+    """A module of the checkout's top-level ``model_zoo`` package: the one torch.hub's hubconf uses."""
+    sys.path.insert(0, str(REPO))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(str(REPO))
+
+
+@pytest.fixture(scope="module")
+def inputs():
+    generator = torch.Generator().manual_seed(3)
+    return torch.randn(1, 3, 64, 64, generator=generator), torch.randn(1, 3, 64, 64, generator=generator)
+
+
+def _run(model, inputs):
+    rgb, lidar = inputs
+    with torch.no_grad():
+        return model.eval()(rgb=rgb, lidar=lidar)
+
+
+def test_hubconf_exports_exactly_the_entry_points():
+    hubconf = _checkout_module("hubconf")
+    exported = {name for name in dir(hubconf) if callable(getattr(hubconf, name)) and not name.startswith("_")}
+    assert exported == set(_checkout_module("model_zoo.hub").ENTRY_POINTS)
+    assert set(hubconf.dependencies) >= {"torch", "torchvision", "timm", "safetensors"}
+    assert all(getattr(hubconf, name).__doc__ for name in exported)
+
+
+@pytest.mark.parametrize("entry", ["clft_base", "clft_hybrid", "clft_large"])
+def test_clft_entry_points_build_tiny_fusion_models(entry, inputs):
+    model = hub_load(entry, mode="fusion", num_classes=3, **TINY)
+    assert model.mode == "fusion" and model.num_classes == 3
+    assert _run(model, inputs).shape == (1, 3, 64, 64)
+
+
+def test_single_modality_entry_point_holds_only_its_branch(inputs):
+    model = hub_load("clft_base", mode="lidar", **TINY)
+    assert not any(".rgb." in key for key in model.state_dict())
+    assert _run(model, inputs).shape == (1, 4, 64, 64)
+
+
+def test_deeplab_entry_point(inputs):
+    model = hub_load("deeplabv3plus", mode="rgb", num_classes=2)
+    assert _run(model, inputs).shape == (1, 2, 64, 64)
+
+
+def test_generic_specialist_entry_point(inputs):
+    model = hub_load("specialist", name="iseauto-human", architecture="clft_base", mode="rgb", **TINY)
+    assert model.num_classes == 2 and model.mode == "rgb"
+    assert _run(model, inputs).shape == (1, 2, 64, 64)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("entry", ["clft_hybrid_vehicle", "clft_hybrid_sign", "clft_hybrid_human"])
+def test_hybrid_specialist_entry_points(entry):
+    model = hub_load(entry, mode="rgb", **TINY)
+    assert model.num_classes == 2 and model.mode == "rgb" and model.head[-1].out_channels == 2
+    assert type(model.encoder).__name__ == "VisionTransformer" and hasattr(model.encoder.patch_embed, "backbone")
+    with pytest.raises(ValueError, match="a specialist has 2 classes"):
+        hub_load(entry, num_classes=4, **TINY)
+
+
+@pytest.fixture(scope="module")
+def tiny_rgb():
+    torch.manual_seed(0)
+    return hub_load("clft_base", mode="rgb", num_classes=3, **TINY).eval()
+
+
+@pytest.mark.parametrize("suffix", [".safetensors", ".pth"])
+def test_weights_path_round_trip_and_errors(tmp_path, suffix, tiny_rgb, inputs):
+    sha256 = _checkout_module("model_zoo.weights").sha256_of_file
+    state = {k: v.contiguous() for k, v in tiny_rgb.state_dict().items()}
+    path = tmp_path / f"clft_base_rgb{suffix}"
+    save_file(state, str(path)) if suffix == ".safetensors" else torch.save(state, path)
+    digest = sha256(path)
+    loaded = hub_load("clft_base", mode="rgb", num_classes=3, weights=str(path), weights_sha256=digest, **TINY)
+    torch.testing.assert_close(_run(loaded, inputs), _run(tiny_rgb, inputs), rtol=0, atol=0)
+
+    with pytest.raises(RuntimeError, match="does not fit CLFT.*missing keys \\(reassemble.lidar"):
+        hub_load("clft_base", mode="fusion", num_classes=3, weights=str(path), **TINY)  # another architecture
+    with pytest.raises(RuntimeError, match=r"head.4.weight: file \(3, 32, 1, 1\) vs model \(4, 32, 1, 1\)"):
+        hub_load("clft_base", mode="rgb", num_classes=4, weights=str(path), **TINY)
+    data = bytearray(path.read_bytes())
+    data[-5] ^= 0x01
+    path.write_bytes(bytes(data))
+    with pytest.raises(RuntimeError, match="sha256 mismatch"):
+        hub_load("clft_base", mode="rgb", num_classes=3, weights=str(path), weights_sha256=digest, **TINY)
+    with pytest.raises(RuntimeError, match="neither a registered name .* nor an existing file"):
+        hub_load("clft_base", weights=str(tmp_path / "missing.pth"), **TINY)
+
+
+def test_registered_weights_name_through_torch_hub(tmp_path, monkeypatch, tiny_rgb, inputs):
+    zoo_weights = _checkout_module("model_zoo.weights")
+    source = tmp_path / "clft_base_rgb_test.safetensors"
+    save_file({k: v.contiguous() for k, v in tiny_rgb.state_dict().items()}, str(source))
+    meta = zoo_weights.WeightsMeta(
+        classes=("background", "vehicle", "human"),
+        mode="rgb",
+        dataset="test",
+        dataset_revision="0",
+        license="MIT",
+        num_params=sum(p.numel() for p in tiny_rgb.parameters()),
+        transforms=zoo_weights.Transforms(size=64, mean=(0.5,) * 3, std=(0.5,) * 3),
+    )
+    record = zoo_weights.Weights(name="CLFT_BASE_TEST", sha256=zoo_weights.sha256_of_file(source), meta=meta, url=source.as_uri())
+    monkeypatch.setattr(torch.hub, "_hub_dir", str(tmp_path / "hub"))
+    zoo_weights.register_weights("clft_base", record)
+    try:
+        model = hub_load("clft_base", weights="CLFT_BASE_TEST", **TINY)  # mode and classes come from the meta
+        assert model.mode == "rgb" and model.num_classes == 3
+        torch.testing.assert_close(_run(model, inputs), _run(tiny_rgb, inputs), rtol=0, atol=0)
+        assert (tmp_path / "hub" / "checkpoints" / source.name).is_file()
+        with pytest.raises(ValueError, match="trained with mode='rgb', not 'fusion'"):
+            hub_load("clft_base", weights="CLFT_BASE_TEST", mode="fusion", **TINY)
+        with pytest.raises(RuntimeError, match="belong to model 'clft_base', not 'clft_large'"):
+            hub_load("clft_large", weights="CLFT_BASE_TEST", **TINY)
+    finally:
+        zoo_weights.unregister_weights("CLFT_BASE_TEST")
+
+
+def test_ensemble_from_specialists_and_from_a_bundle(tmp_path, inputs):
+    ensemble_module = _checkout_module("model_zoo.ensemble")
+    torch.manual_seed(1)
+    vehicle = hub_load("specialist", name="zod-vehicle", architecture="clft_base", mode="fusion", **TINY).eval()
+    vehicle_path = tmp_path / "vehicle.safetensors"
+    save_file({k: v.contiguous() for k, v in vehicle.state_dict().items()}, str(vehicle_path))
+
+    model = hub_load("ensemble", vehicle=str(vehicle_path), architecture="clft_base", mode="fusion", **TINY)
+    probabilities = _run(model, inputs)
+    assert probabilities.shape == (1, 4, 64, 64)
+    rgb, lidar = inputs
+    with torch.no_grad():
+        p_vehicle = vehicle(rgb=rgb, lidar=lidar).softmax(dim=1)[:, 1]
+    torch.testing.assert_close(probabilities[:, 1], p_vehicle, rtol=0, atol=0)  # the given weights were loaded
+    torch.testing.assert_close(probabilities[:, 0], 1 - probabilities[:, 1:].amax(dim=1))
+
+    bundle = tmp_path / "ensemble.safetensors"
+    ensemble_module.save_ensemble_bundle(model, bundle, {"architecture": "clft_base", "mode": "fusion", "options": TINY})
+    digest = _checkout_module("model_zoo.weights").sha256_of_file(bundle)
+    restored = hub_load("ensemble", weights=str(bundle), weights_sha256=digest)
+    torch.testing.assert_close(_run(restored, inputs), probabilities, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="a bundle .* fixes the specialists"):
+        hub_load("ensemble", weights=str(bundle), vehicle=str(vehicle_path))
+    with pytest.raises(RuntimeError, match="sha256 mismatch"):
+        hub_load("ensemble", weights=str(bundle), weights_sha256="0" * 64)
