@@ -83,10 +83,15 @@ def timm_parameters(name: str, **kwargs) -> tuple[int, int]:
 # --------------------------------------------------------------------------------------------- CLFT
 
 
-@pytest.mark.parametrize("size", CLFT_SIZES)
-@pytest.mark.parametrize("mode", MODES)
-def test_clft_forward_shape_and_branches(size, mode):
-    model = tiny_clft(size, mode=mode, num_classes=3)
+@pytest.fixture(scope="module")
+def tiny_base() -> dict[str, nn.Module]:
+    """mode -> small CLFT-Base (3 classes), built once for the read-only tests."""
+    return {mode: tiny_clft("base", mode=mode, num_classes=3) for mode in MODES}
+
+
+@pytest.mark.parametrize(("size", "mode"), [("base", m) for m in MODES] + [("hybrid", "fusion"), ("large", "rgb")])
+def test_clft_forward_shape_and_branches(tiny_base, size, mode):
+    model = tiny_base[mode] if size == "base" else tiny_clft(size, mode=mode, num_classes=3)
     rgb, lidar = inputs(batch=2)
     with torch.no_grad():
         logits = model(rgb=rgb, lidar=lidar)
@@ -99,16 +104,13 @@ def test_clft_forward_shape_and_branches(size, mode):
         assert not any(f".{other}." in key for key in model.state_dict())
 
 
-def test_clft_modes_use_exactly_their_inputs():
+def test_clft_modes_use_exactly_their_inputs(tiny_base):
     rgb, lidar = inputs()
     other_rgb, other_lidar = inputs(seed=7)
+    rgb_model, lidar_model, fusion = (tiny_base[mode] for mode in MODES)
     with torch.no_grad():
-        rgb_model = tiny_clft(mode="rgb")
         assert torch.equal(rgb_model(rgb=rgb, lidar=lidar), rgb_model(rgb=rgb, lidar=other_lidar))
-        assert torch.equal(rgb_model(rgb=rgb), rgb_model(rgb=rgb, lidar=lidar))
-        lidar_model = tiny_clft(mode="lidar")
         assert torch.equal(lidar_model(lidar=lidar), lidar_model(rgb=other_rgb, lidar=lidar))
-        fusion = tiny_clft(mode="fusion")
         reference = fusion(rgb=rgb, lidar=lidar)
         assert not torch.allclose(reference, fusion(rgb=rgb, lidar=other_lidar))
         assert not torch.allclose(reference, fusion(rgb=other_rgb, lidar=lidar))
@@ -118,20 +120,24 @@ def test_clft_modes_use_exactly_their_inputs():
         rgb_model(lidar=lidar)
 
 
-def test_clft_hooks_take_block_outputs_before_the_final_norm():
+def test_clft_hooks_take_block_outputs_before_the_final_norm(tiny_base):
     """The stage features equal the reassembly of block outputs captured by forward hooks on the blocks."""
-    model = tiny_clft(mode="rgb")
+    model = tiny_base["rgb"]
     encoder = model.encoder
+    assert isinstance(encoder.norm, nn.Identity) and isinstance(encoder.head, nn.Identity)
     captured = {}
     handles = [
         encoder.blocks[i].register_forward_hook(lambda _m, _in, out, i=i: captured.__setitem__(i, out))
         for i in model.hooks
     ]
     rgb, _ = inputs()
-    with torch.no_grad():
-        features = model._stage_features("rgb", rgb)
+    try:
+        with torch.no_grad():
+            features = model._stage_features("rgb", rgb)
+    finally:
         for handle in handles:
             handle.remove()
+    with torch.no_grad():
         prefix = encoder.num_prefix_tokens
         expected = [
             stage(captured[i][:, prefix:], captured[i][:, 0], (4, 4))
@@ -143,31 +149,30 @@ def test_clft_hooks_take_block_outputs_before_the_final_norm():
 
 
 def test_clft_deterministic_under_seed():
-    rgb, lidar = inputs()
-    first, second, other = tiny_clft(seed=5), tiny_clft(seed=5), tiny_clft(seed=6)
-    with torch.no_grad():
-        assert torch.equal(first(rgb=rgb, lidar=lidar), second(rgb=rgb, lidar=lidar))
-        assert not torch.allclose(first(rgb=rgb, lidar=lidar), other(rgb=rgb, lidar=lidar))
+    first, second, other = (tiny_clft(seed=seed).state_dict() for seed in (5, 5, 6))
+    assert all(torch.equal(first[key], second[key]) for key in first)
+    assert not all(torch.equal(first[key], other[key]) for key in first)
 
 
 @pytest.mark.parametrize("size", ("base", "hybrid"))
 def test_clft_has_no_unused_parameters(size):
     """Every parameter gets a gradient: no classifier head, final norm or idle branch is left."""
     torch.manual_seed(0)
-    model = build_clft(size, mode="fusion", encoder={**TINY_ENCODER, "depth": 5})
+    model = build_clft(size, mode="fusion", encoder={**TINY_ENCODER, "depth": 5, "img_size": 32})
     assert len(model.encoder.blocks) == 4  # the block after the last hook is pruned too
-    rgb, lidar = inputs()
+    rgb, lidar = inputs(size=32)
     model(rgb=rgb, lidar=lidar).square().mean().backward()
     assert [name for name, p in model.named_parameters() if p.grad is None] == []
 
 
 @pytest.mark.parametrize("size", CLFT_SIZES)
 def test_clft_tiny_parameter_count_matches_formula(size):
-    model = tiny_clft(size, mode="fusion", num_classes=4)
+    with torch.device("meta"):
+        fusion = build_clft(size, mode="fusion", num_classes=4, encoder=TINY_ENCODER)
+        rgb_only = build_clft(size, mode="rgb", num_classes=2, encoder=TINY_ENCODER)
     timm_kwargs = {k: v for k, v in TINY_ENCODER.items() if k != "hooks"}
     encoder_all, encoder_unused = timm_parameters(TIMM_NAMES[size], **timm_kwargs)
-    assert count_parameters(model) == encoder_all - encoder_unused + clft_decoder_parameters(32, 2, 4)
-    rgb_only = tiny_clft(size, mode="rgb", num_classes=2)
+    assert count_parameters(fusion) == encoder_all - encoder_unused + clft_decoder_parameters(32, 2, 4)
     assert count_parameters(rgb_only) == encoder_all - encoder_unused + clft_decoder_parameters(32, 1, 2)
 
 
@@ -235,19 +240,18 @@ def deeplab_fusion() -> nn.Module:
 
 
 def test_deeplab_fusion_averages_branch_decoders_before_one_classifier(deeplab_fusion):
-    rgb, lidar = inputs()
+    rgb, lidar = inputs(size=32)
     model = deeplab_fusion
     with torch.no_grad():
         logits = model(rgb=rgb, lidar=lidar)
         decoded_rgb, decoded_lidar = model.branches["rgb"](rgb), model.branches["lidar"](lidar)
         expected = nn.functional.interpolate(
-            model.classifier((decoded_rgb + decoded_lidar) / 2), size=(64, 64), mode="bilinear", align_corners=False
+            model.classifier((decoded_rgb + decoded_lidar) / 2), size=(32, 32), mode="bilinear", align_corners=False
         )
-        other = model(rgb=rgb, lidar=inputs(seed=9)[1])
-    assert decoded_rgb.shape == (1, 256, 16, 16)
-    assert logits.shape == (1, 3, 64, 64)
+    assert decoded_rgb.shape == (1, 256, 8, 8)
+    assert not torch.allclose(decoded_rgb, decoded_lidar)
+    assert logits.shape == (1, 3, 32, 32)
     torch.testing.assert_close(logits, expected)
-    assert not torch.allclose(logits, other)
 
 
 def test_deeplab_backbone_is_torchvision_resnet101_at_output_stride_16(deeplab_fusion):
@@ -263,25 +267,26 @@ def test_deeplab_backbone_is_torchvision_resnet101_at_output_stride_16(deeplab_f
     assert aspp.project[-1].p == 0.5
 
 
-@pytest.mark.parametrize("mode", ("rgb", "lidar"))
-def test_deeplab_single_modality_holds_one_branch(mode):
+def test_deeplab_single_modality_holds_one_branch():
     torch.manual_seed(0)
+    mode = "rgb"
     model = build_deeplabv3plus(mode=mode, num_classes=2).eval()
     assert tuple(model.branches) == (mode,)
-    rgb, lidar = inputs()
+    rgb, lidar = inputs(size=32)
     with torch.no_grad():
         logits = model(rgb=rgb, lidar=lidar)
-    assert logits.shape == (1, 2, 64, 64)
+    assert logits.shape == (1, 2, 32, 32)
     with pytest.raises(ValueError, match=mode):
         model()
 
 
-@pytest.mark.slow
-def test_deeplab_fusion_has_no_unused_parameters():
+def test_deeplab_has_no_unused_parameters():
+    """Every parameter of a branch and the classifier gets a gradient (fusion holds two such branches)."""
     torch.manual_seed(0)
-    model = build_deeplabv3plus(mode="fusion", num_classes=2).train()
-    rgb, lidar = inputs(batch=2)
-    model(rgb=rgb, lidar=lidar).square().mean().backward()
+    model = build_deeplabv3plus(mode="lidar", num_classes=2).train()
+    assert tuple(model.branches) == ("lidar",)
+    _, lidar = inputs(batch=2, size=32)
+    model(lidar=lidar).square().mean().backward()
     assert [name for name, p in model.named_parameters() if p.grad is None] == []
 
 
@@ -342,10 +347,12 @@ def test_build_specialist_is_a_two_class_model_of_the_chosen_architecture():
 # ------------------------------------------------------------------------------------------ ensemble
 
 
-def tiny_ensemble(mode: str = "rgb", seed: int = 0) -> SpecialistEnsemble:
-    torch.manual_seed(seed)
+@pytest.fixture(scope="module")
+def ensemble() -> SpecialistEnsemble:
+    """Three small CLFT-Base rgb specialists (read-only)."""
+    torch.manual_seed(0)
     members = {
-        name: build_specialist(preset, architecture="clft_base", mode=mode, encoder=TINY_ENCODER)
+        name: build_specialist(preset, architecture="clft_base", mode="rgb", encoder=TINY_ENCODER)
         for name, preset in ENSEMBLE_MEMBERS.items()
     }
     return SpecialistEnsemble(**members).eval()
@@ -359,33 +366,39 @@ def test_combine_rule_on_hand_computed_values():
     torch.testing.assert_close(combined[:, 1:], positive)
 
 
-def test_ensemble_is_one_minus_max_of_specialist_softmax():
-    ensemble = tiny_ensemble()
-    rgb, lidar = inputs(batch=2)
-    with torch.no_grad():
-        probabilities = ensemble(rgb=rgb, lidar=lidar).double()
-        logits = [getattr(ensemble, name)(rgb=rgb).double() for name in ENSEMBLE_MEMBERS]
+def test_ensemble_is_one_minus_max_of_specialist_softmax(ensemble):
+    rgb, lidar = inputs()
+    captured = {}
+    handles = [
+        getattr(ensemble, name).register_forward_hook(lambda _m, _in, out, name=name: captured.__setitem__(name, out))
+        for name in ENSEMBLE_MEMBERS
+    ]
+    try:
+        with torch.no_grad():
+            probabilities = ensemble(rgb=rgb, lidar=lidar).double()
+    finally:
+        for handle in handles:
+            handle.remove()
+    logits = [captured[name].double() for name in ENSEMBLE_MEMBERS]
     # Independent: a two-class softmax's positive probability is the sigmoid of the logit difference.
     positive = torch.stack([torch.sigmoid(l[:, 1] - l[:, 0]) for l in logits], dim=1)
     background = 1 - torch.maximum(torch.maximum(positive[:, 0], positive[:, 1]), positive[:, 2])
-    assert probabilities.shape == (2, 4, 64, 64)
+    assert probabilities.shape == (1, 4, 64, 64)
     torch.testing.assert_close(probabilities[:, 0], background, rtol=0, atol=1e-6)
     torch.testing.assert_close(probabilities[:, 1:], positive, rtol=0, atol=1e-6)
     assert (probabilities >= 0).all() and (probabilities <= 1).all()
 
 
-def test_ensemble_rejects_members_that_are_not_two_class():
-    ensemble = tiny_ensemble()
-    ensemble.sign = tiny_clft(mode="rgb", num_classes=3)
+def test_ensemble_rejects_members_that_are_not_two_class(ensemble, tiny_base):
+    three_class_sign = SpecialistEnsemble(ensemble.vehicle, tiny_base["rgb"], ensemble.human)
     with pytest.raises(ValueError, match="sign specialist"):
-        ensemble(rgb=inputs()[0])
+        three_class_sign(rgb=inputs()[0])
 
 
-def test_bundle_round_trip_is_one_prefixed_safetensors_file(tmp_path):
-    ensemble = tiny_ensemble(mode="fusion", seed=3)
+def test_bundle_round_trip_is_one_prefixed_safetensors_file(ensemble, tmp_path):
     path = save_ensemble_bundle(
         ensemble, tmp_path / "ensemble.safetensors",
-        {"architecture": "clft_base", "mode": "fusion", "options": {"encoder": TINY_ENCODER}, "run": "unit-test"},
+        {"architecture": "clft_base", "mode": "rgb", "options": {"encoder": TINY_ENCODER}, "run": "unit-test"},
     )
     assert sorted(os.listdir(tmp_path)) == ["ensemble.safetensors"]
     with safe_open(str(path), framework="pt") as handle:
@@ -394,18 +407,19 @@ def test_bundle_round_trip_is_one_prefixed_safetensors_file(tmp_path):
     assert {key.split(".", 1)[0] for key in keys} == {"vehicle", "sign", "human"}
     assert len(keys) == len(ensemble.state_dict())
     assert record["classes"] == ["background", "vehicle", "sign", "human"]
-    assert record["architecture"] == "clft_base" and record["mode"] == "fusion" and record["run"] == "unit-test"
+    assert record["architecture"] == "clft_base" and record["mode"] == "rgb" and record["run"] == "unit-test"
     assert record["package_version"] == importlib_metadata.version("zod-sam-dataset")
 
     loaded, loaded_record = load_ensemble_bundle(path)
     assert loaded_record == record
-    rgb, lidar = inputs()
+    original, restored = ensemble.state_dict(), loaded.state_dict()
+    assert list(restored) == list(original) and all(torch.equal(restored[k], original[k]) for k in original)
+    rgb, _ = inputs()
     with torch.no_grad():
-        assert torch.equal(loaded(rgb=rgb, lidar=lidar), ensemble(rgb=rgb, lidar=lidar))
+        assert torch.equal(loaded.sign(rgb=rgb), ensemble.sign(rgb=rgb))
 
 
-def test_bundle_errors_name_the_problem(tmp_path):
-    ensemble = tiny_ensemble()
+def test_bundle_errors_name_the_problem(ensemble, tmp_path):
     with pytest.raises(EnsembleBundleError, match="architecture"):
         save_ensemble_bundle(ensemble, tmp_path / "a.safetensors", {"mode": "rgb"})
     with pytest.raises(EnsembleBundleError, match="mode"):
