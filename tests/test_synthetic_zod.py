@@ -75,7 +75,8 @@ def test_calibration_undistortion_inverts_distortion(zod_frames):
     points = np.stack([rng.uniform(-8, 8, 200), rng.uniform(-3, 3, 200), rng.uniform(2, 30, 200)], axis=1)
     pixels = project_3d_to_2d_kannala(points, camera.intrinsics, camera.distortion)
     rays = unproject_2d_to_3d_kannala(pixels, camera.intrinsics, camera.undistortion, np.linalg.norm(points, axis=1))
-    assert np.abs(rays - points).max() < 0.02 * np.linalg.norm(points, axis=1).max()
+    relative_error = np.linalg.norm(rays - points, axis=1) / np.linalg.norm(points, axis=1)
+    assert relative_error.max() < 1e-4
 
 
 def test_five_conditions_and_times_of_day(zod_frames, tree):
@@ -204,7 +205,8 @@ def test_neighbour_sweeps_need_the_devkit_motion_compensation(tree, zod_frames):
         before, _, after = frame.get_lidar(num_before=1, num_after=1)
         neighbour_hits = read_lidar_hits(root, frame_id)[key_count:]  # aggregation order: key, before, after
         instances = read_truth_instances(root, frame_id)
-        for name, points in (("raw", np.concatenate([before.points, after.points])), ("compensated", aggregated.points[key_count:])):
+        neighbours = {"raw": np.concatenate([before.points, after.points]), "compensated": aggregated.points[key_count:]}
+        for name, points in neighbours.items():
             u, v, inside = _pixels_of(points, camera, lidar_to_camera)
             chosen = inside & (neighbour_hits["object"] > 0) & ~neighbour_hits["camera_occluded"]
             rates[name].append((instances[v[chosen], u[chosen]] == neighbour_hits["object"][chosen]).mean())
@@ -233,7 +235,8 @@ def test_lidar_points_lie_in_their_annotated_3d_boxes(tree, zod_frames):
 
 
 def _digest(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
+    files = sorted(p for p in root.rglob("*") if p.is_file())
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
 
 
 def test_same_arguments_give_byte_identical_trees(tmp_path):

@@ -19,8 +19,10 @@ Layout of ``out`` (the ZOD part is described in :mod:`.synthetic.writer`)::
                                             order (key sweep, then the one before, then the one after)
 
 Truth is what a perfect annotator of SPEC section 1 labels: vehicles 2, signs (plates, signals, poles)
-3, cyclists 4, pedestrians 5; unprompted classes, ground and sky are background 0. The ignore id 1 never
-occurs in truth.
+3, cyclists 4, pedestrians 5; unprompted classes, ground and sky are background 0. Objects whose
+annotation is flagged unclear or artificial keep their class in truth. The ignore id 1 never occurs in
+truth. Boxes are the extent of each object's visible truth pixels (see :mod:`.synthetic.annotate` for
+the clutter added on top).
 """
 
 from __future__ import annotations

@@ -89,7 +89,32 @@ def _unclamp(box: np.ndarray, extent: np.ndarray, size: tuple[int, int]) -> np.n
     return result
 
 
-def annotate(scene: Scene, render: CameraRender, rig: SensorRig, rng: np.random.Generator) -> tuple[list[dict], list[dict], list[dict]]:
+def _mask_boxes(instances: np.ndarray, count: int) -> list[np.ndarray | None]:
+    """[x1, y1, x2, y2] (exclusive ends) of each object's visible pixels, None for hidden objects."""
+    windows = ndimage.find_objects(instances.astype(np.int32), max_label=count)
+    return [None if w is None else np.array([w[1].start, w[0].start, w[1].stop, w[0].stop], dtype=np.float64) for w in windows]
+
+
+def _duplicates(features: list[dict], annotations: list[dict], size: tuple[int, int], rng: np.random.Generator) -> None:
+    """Append jittered copies of a few clear annotations (same class and flags, new uuid), in place."""
+    width, height = size
+    clear = [i for i, feature in enumerate(features) if not feature["properties"]["unclear"]]
+    if not clear:
+        return
+    for source in rng.choice(clear, size=min(_DUPLICATES_PER_FRAME, len(clear)), replace=False):
+        corners = np.array(features[source]["geometry"]["coordinates"])
+        box = np.concatenate([corners[0], corners[2]])
+        side = np.tile(box[2:] - box[:2], 2)
+        jittered = np.clip(box + rng.normal(0.0, _DUPLICATE_JITTER, 4) * side, 0.0, [width, height, width, height])
+        properties = dict(features[source]["properties"], annotation_uuid=_uuid(rng))
+        features.append({"geometry": _geometry(jittered), "properties": properties})
+        index = annotations[source]["object_index"]
+        annotations.append({"uuid": properties["annotation_uuid"], "object_index": index, "role": "duplicate", "clamped": True})
+
+
+def annotate(
+    scene: Scene, render: CameraRender, rig: SensorRig, rng: np.random.Generator
+) -> tuple[list[dict], list[dict], list[dict]]:
     """Object-detection features plus the truth records behind them.
 
     Returns:
@@ -98,30 +123,28 @@ def annotate(scene: Scene, render: CameraRender, rig: SensorRig, rng: np.random.
             counts, visible mask box, ZOD class, truth label).
         annotations: one record per feature (uuid, object index, role primary/duplicate, clamped).
     """
-    width, height = rig.image_size
     count = len(scene.objects)
     visible = np.bincount(render.instances.ravel(), minlength=count + 1)[1:]
-    windows = ndimage.find_objects(render.instances.astype(np.int32), max_label=count)
+    small = _UNCLEAR_BELOW_PX_AT_FULL_WIDTH * rig.image_size[0] / 3848.0
     features: list[dict] = []
     objects: list[dict] = []
     annotations: list[dict] = []
-    small = _UNCLEAR_BELOW_PX_AT_FULL_WIDTH * width / 3848.0
-    for index, (obj, window) in enumerate(zip(scene.objects, windows), start=1):
-        mask_box = None if window is None else np.array([window[1].start, window[0].start, window[1].stop, window[0].stop], dtype=np.float64)
+    for index, (obj, mask_box) in enumerate(zip(scene.objects, _mask_boxes(render.instances, count)), start=1):
+        seen, full = int(visible[index - 1]), int(render.full_pixels[index - 1])
         objects.append(
             {
                 "index": index,
                 "kind": obj.kind,
                 "zod_class": obj.zod_class,
                 "label": obj.label,
-                "visible_pixels": int(visible[index - 1]),
-                "full_pixels": int(render.full_pixels[index - 1]),
+                "visible_pixels": seen,
+                "full_pixels": full,
                 "mask_box": None if mask_box is None else mask_box.astype(int).tolist(),
             }
         )
-        if mask_box is None or visible[index - 1] < MIN_VISIBLE_PIXELS:
+        if mask_box is None or seen < MIN_VISIBLE_PIXELS:
             continue
-        occlusion = _occlusion(int(visible[index - 1]), int(render.full_pixels[index - 1]))
+        occlusion = _occlusion(seen, full)
         tiny = min(mask_box[2] - mask_box[0], mask_box[3] - mask_box[1]) < small
         unclear = obj.zod_class == "Inconclusive" or ((tiny or occlusion == "VeryHeavy") and rng.random() < 0.5)
         box = mask_box
@@ -129,15 +152,7 @@ def annotate(scene: Scene, render: CameraRender, rig: SensorRig, rng: np.random.
             box = _unclamp(mask_box, render.extents[index - 1], rig.image_size)
         properties = _properties(obj, unclear, occlusion, rig, rng)
         features.append({"geometry": _geometry(box), "properties": properties})
-        annotations.append({"uuid": properties["annotation_uuid"], "object_index": index, "role": "primary", "clamped": bool(np.array_equal(box, mask_box))})
-    primaries = [i for i, feature in enumerate(features) if not feature["properties"]["unclear"]]
-    for source in rng.choice(primaries, size=min(_DUPLICATES_PER_FRAME, len(primaries)), replace=False) if primaries else ():
-        x1, y1, x2, y2 = np.array(features[source]["geometry"]["coordinates"])[[0, 0, 2, 2], [0, 1, 0, 1]]
-        side = np.array([x2 - x1, y2 - y1, x2 - x1, y2 - y1])
-        jittered = np.array([x1, y1, x2, y2]) + rng.normal(0.0, _DUPLICATE_JITTER, 4) * side
-        jittered = np.clip(jittered, 0.0, [width, height, width, height])
-        properties = dict(features[source]["properties"], annotation_uuid=_uuid(rng))
-        features.append({"geometry": _geometry(jittered), "properties": properties})
-        index = annotations[source]["object_index"]
-        annotations.append({"uuid": properties["annotation_uuid"], "object_index": index, "role": "duplicate", "clamped": True})
+        clamped = bool(np.array_equal(box, mask_box))
+        annotations.append({"uuid": properties["annotation_uuid"], "object_index": index, "role": "primary", "clamped": clamped})
+    _duplicates(features, annotations, rig.image_size, rng)
     return features, objects, annotations

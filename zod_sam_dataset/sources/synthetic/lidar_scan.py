@@ -22,7 +22,14 @@ MAX_RANGE_M = 120.0
 EGO_RETURNS_BOX = np.array([[-1.5, -3.0, -1.5], [1.5, 3.0, 0.5]])
 #: dtype of a Velodyne sweep file, as the devkit reads and writes it.
 SWEEP_DTYPE = np.dtype(
-    [("x", np.float32), ("y", np.float32), ("z", np.float32), ("timestamp", np.int64), ("intensity", np.uint8), ("diode_index", np.uint8)]
+    [
+        ("x", np.float32),
+        ("y", np.float32),
+        ("z", np.float32),
+        ("timestamp", np.int64),
+        ("intensity", np.uint8),
+        ("diode_index", np.uint8),
+    ]
 )
 #: dtype of the per-point truth.
 HIT_DTYPE = np.dtype([("object", np.int16), ("camera_occluded", np.bool_)])
@@ -117,7 +124,8 @@ def scan_sweep(scene: Scene, rig: SensorRig, time_offset_s: float, rng: np.rando
     truth["object"] = hits[keep]
     on_object = truth["object"] > 0
     world_points = origin + directions[keep][on_object] * distance[keep][on_object, None]
-    truth["camera_occluded"][on_object] = _hidden_from(rig.camera_to_ego[:3, 3], world_points, truth["object"][on_object], scene)
+    camera = rig.camera_to_ego[:3, 3]
+    truth["camera_occluded"][on_object] = _hidden_from(camera, world_points, truth["object"][on_object], scene)
     return Sweep(points=sweep, hits=truth)
 
 

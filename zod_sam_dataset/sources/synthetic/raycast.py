@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 _UNIT_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+#: Corner index pairs of the 12 edges (corners differing in exactly one coordinate).
 _EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8) if np.abs(_UNIT_CORNERS[i] - _UNIT_CORNERS[j]).sum() == 2])
 
 

@@ -19,6 +19,7 @@ from .world import MARKING, ROAD, SIDEWALK, VERGE, Scene, WorldObject, ground_ma
 _MAX_GROUND_DISTANCE = 400.0
 _MAX_VIEW_ANGLE = np.deg2rad(88.0)  # beyond it the fisheye polynomial is not used for regions of interest
 _ROI_MARGIN = 2  # pixels around the projected envelope
+_HEADLIGHT_REACH_M = 25.0
 _SKY_CODE = 4  # pixel code of the sky in the colour table (after the four ground materials)
 
 
@@ -66,7 +67,8 @@ def _look(scene: Scene) -> _Look:
     ground = _SNOWY if scene.condition == "snow" else (_WET if "rain" in weather else _DRY)
     visibility = {"fog": 70.0, "rain": 180.0, "snow": 140.0}.get(weather, 900.0)
     if night:
-        return _Look(0.10, 0.85, (0.05, 0.05, 0.08), (0.01, 0.01, 0.03), (0.04, 0.04, 0.06), min(visibility, 250.0), ground, 0.035)
+        dark = ((0.05, 0.05, 0.08), (0.01, 0.01, 0.03), (0.04, 0.04, 0.06))
+        return _Look(0.10, 0.85, *dark, min(visibility, 250.0), ground, 0.035)
     if twilight:
         return _Look(0.45, 0.25, (0.75, 0.45, 0.35), (0.20, 0.25, 0.45), (0.45, 0.40, 0.42), visibility, ground, 0.02)
     overcast = weather in ("rain", "snow", "cloudy", "fog")
@@ -212,7 +214,8 @@ def _shade(
     np.copyto(code, _SKY_CODE + 6 * (part_map - 1) + 1 + face_map, where=part_map > 0)
     table = _colour_table(scene, look) * np.float32(255.0)
     fog = 1.0 - np.exp(distance * np.float32(-1.0 / look.visibility_m))
-    gain = (np.float32(look.brightness) + np.float32(look.headlights) * np.exp(distance * np.float32(-1.0 / 25.0))) * (1.0 - fog)
+    headlights = np.float32(look.headlights) * np.exp(distance * np.float32(-1.0 / _HEADLIGHT_REACH_M))
+    gain = (np.float32(look.brightness) + headlights) * (1.0 - fog)
     gain[sky] = 1.0
     up = np.where(sky, np.sqrt(np.clip(directions[..., 2], 0.0, 1.0)), np.float32(0.0))
     noise = rng.random(depth.shape, dtype=np.float32)

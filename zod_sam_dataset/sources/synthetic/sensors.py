@@ -99,7 +99,9 @@ def make_rig(image_size: tuple[int, int], lidar_beams: int, lidar_azimuth_steps:
     if width < 16 or height < 16:
         raise ValueError(f"image_size must be at least 16x16, got {image_size}")
     if not 1 <= lidar_beams <= 256 or lidar_azimuth_steps < 8:
-        raise ValueError(f"lidar_beams must be in [1, 256] and lidar_azimuth_steps >= 8, got {lidar_beams}, {lidar_azimuth_steps}")
+        raise ValueError(
+            f"lidar_beams must be in [1, 256] and lidar_azimuth_steps >= 8, got {lidar_beams}, {lidar_azimuth_steps}"
+        )
     scale_x, scale_y = width / FULL_IMAGE_SIZE[0], height / FULL_IMAGE_SIZE[1]
     intrinsics = np.array(
         [
@@ -133,7 +135,8 @@ def pixel_rays(rig: SensorRig) -> np.ndarray:
     pixels = np.empty((height, width, 2), dtype=np.float64)
     pixels[..., 0] = np.arange(width) + 0.5
     pixels[..., 1] = (np.arange(height) + 0.5)[:, None]
-    normalised = cv2.fisheye.undistortPoints(pixels.reshape(-1, 1, 2), rig.intrinsics, rig.distortion).reshape(height, width, 2)
+    normalised = cv2.fisheye.undistortPoints(pixels.reshape(-1, 1, 2), rig.intrinsics, rig.distortion)
+    normalised = normalised.reshape(height, width, 2)
     x, y = normalised[..., 0].astype(np.float32), normalised[..., 1].astype(np.float32)
     inverse_norm = 1.0 / np.sqrt(x * x + y * y + np.float32(1.0))
     rotation = rig.camera_to_ego[:3, :3].astype(np.float32)
@@ -174,12 +177,11 @@ def lidar_directions(rig: SensorRig) -> np.ndarray:
     """
     phi = -np.pi + (np.arange(rig.azimuth_steps) + 0.5) * (2 * np.pi / rig.azimuth_steps)
     elevation = rig.beam_elevations
-    cos_e = np.cos(elevation)[None, :]
-    directions = np.stack(
-        [np.sin(phi)[:, None] * cos_e, np.cos(phi)[:, None] * cos_e, np.broadcast_to(np.sin(elevation), (len(phi), len(elevation)))],
-        axis=-1,
-    )
-    return directions.astype(np.float32)
+    directions = np.empty((len(phi), len(elevation), 3), dtype=np.float32)
+    directions[..., 0] = np.sin(phi)[:, None] * np.cos(elevation)
+    directions[..., 1] = np.cos(phi)[:, None] * np.cos(elevation)
+    directions[..., 2] = np.sin(elevation)
+    return directions
 
 
 def firing_time_offsets_us(rig: SensorRig) -> np.ndarray:

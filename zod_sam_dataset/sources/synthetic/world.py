@@ -232,7 +232,8 @@ def _make_barrier(rng: np.random.Generator) -> _Shape:
 
 def _make_debris(rng: np.random.Generator) -> _Shape:
     size = rng.uniform(0.3, 1.0, 3)
-    return _Shape(*_parts([(0.0, 0.0, size[0], size[1], 0.0, size[2], np.array([0.35, 0.3, 0.25]) * rng.uniform(0.6, 1.4), 40)]))
+    colour = np.array([0.35, 0.3, 0.25]) * rng.uniform(0.6, 1.4)
+    return _Shape(*_parts([(0.0, 0.0, size[0], size[1], 0.0, size[2], colour, 40)]))
 
 
 #: kind -> (ZOD class, truth label, recipe).
@@ -304,6 +305,10 @@ def _heading_along(rng: np.random.Generator) -> float:
     return float(rng.choice((0.0, np.pi)) + rng.normal(0.0, 0.05))
 
 
+def _across(rng: np.random.Generator) -> float:
+    return float(rng.choice((-1.0, 1.0)) * np.pi / 2)
+
+
 def _facing(rng: np.random.Generator) -> float:
     """Signs: most face the ego (front axis towards -x), a quarter show their back."""
     return float((np.pi if rng.random() < 0.75 else 0.0) + rng.normal(0.0, 0.15))
@@ -313,9 +318,9 @@ _SLOTS = {
     "vehicle": _Slot((8.0, 85.0), _lane, _heading_along),
     "parked": _Slot((6.0, 60.0), _side(5.9, 6.3), lambda rng: float(rng.normal(0.0, 0.04))),
     "beside": _Slot((5.0, 8.0), _side(5.9, 6.3), lambda rng: float(rng.normal(0.0, 0.04))),
-    "crossing": _Slot((11.0, 15.0), lambda rng: float(rng.uniform(-3.0, 3.0)), lambda rng: float(rng.choice((-1, 1)) * np.pi / 2)),
+    "crossing": _Slot((11.0, 15.0), lambda rng: float(rng.uniform(-3.0, 3.0)), _across),
     "pedestrian": _Slot((5.0, 45.0), _side(8.6, 10.3), lambda rng: float(rng.uniform(-np.pi, np.pi))),
-    "crosswalk": _Slot((10.0, 30.0), lambda rng: float(rng.uniform(-6.0, 6.0)), lambda rng: float(rng.choice((-1, 1)) * np.pi / 2)),
+    "crosswalk": _Slot((10.0, 30.0), lambda rng: float(rng.uniform(-6.0, 6.0)), _across),
     "cyclist": _Slot((6.0, 50.0), _side(7.5, 8.1), _heading_along),
     "sign": _Slot((8.0, 75.0), _side(10.7, 11.3), _facing),
     "signal": _Slot((14.0, 45.0), _side(7.5, 7.9), _facing),
@@ -357,7 +362,7 @@ def _conditions(rng: np.random.Generator, frame_number: int) -> tuple[str, str, 
         time_of_day = "night" if (frame_number // len(CONDITIONS)) % 2 else "day"
     else:  # the day conditions include twilight (which counts as day)
         time_of_day = "twilight" if condition == "day_rain" and (frame_number // len(CONDITIONS)) % 2 == 0 else "day"
-    solar = {"day": rng.uniform(12.0, 45.0), "twilight": rng.uniform(-5.5, -0.5), "night": rng.uniform(-35.0, -8.0)}[time_of_day]
+    solar = rng.uniform(*{"day": (12.0, 45.0), "twilight": (-5.5, -0.5), "night": (-35.0, -8.0)}[time_of_day])
     return condition, time_of_day, weather, float(solar)
 
 
@@ -372,13 +377,15 @@ def make_scene(seed: int, frame_number: int) -> Scene:
         radius = float(np.hypot(*(np.abs(shape.centres[:, :2]) + shape.sizes[:, :2] / 2).max(axis=0))) + 0.3
         for _ in range(30):
             x, y = float(rng.uniform(*slot.x)), slot.y(rng)
-            if all(np.hypot(x - ox, y - oy) > radius + orad for ox, oy, orad in occupied) and np.hypot(x - _CAMERA_X, y) > radius + 4.0:
+            free = all(np.hypot(x - ox, y - oy) > radius + other for ox, oy, other in occupied)
+            if free and np.hypot(x - _CAMERA_X, y) > radius + 4.0:
                 occupied.append((x, y, radius))
                 objects.append(_build(kind, shape, x, y, slot.yaw(rng), rng))
                 break
     sun_azimuth = rng.uniform(-np.pi, np.pi)
     light_elevation = np.deg2rad(max(solar, 25.0))  # night: street lights from above
-    light = np.array([np.cos(light_elevation) * np.cos(sun_azimuth), np.cos(light_elevation) * np.sin(sun_azimuth), np.sin(light_elevation)])
+    horizontal = np.cos(light_elevation)
+    light = np.array([horizontal * np.cos(sun_azimuth), horizontal * np.sin(sun_azimuth), np.sin(light_elevation)])
     return Scene(
         frame_number=int(frame_number),
         condition=condition,

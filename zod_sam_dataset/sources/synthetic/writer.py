@@ -89,7 +89,9 @@ def ego_motion_json(scene: Scene, key: datetime) -> dict:
     }
 
 
-def metadata_json(scene: Scene, frame_id: str, key: datetime, car: str, features: list[dict], rng: np.random.Generator) -> dict:
+def metadata_json(
+    scene: Scene, frame_id: str, key: datetime, car: str, features: list[dict], rng: np.random.Generator
+) -> dict:
     """metadata.json with its 17 fields; object counts from the annotations."""
     classes = [feature["properties"]["class"] for feature in features]
     return {
@@ -161,13 +163,17 @@ def write_frame(
         "metadata_path": f"{folder}/metadata.json",
         "oxts_path": f"{folder}/oxts.hdf5",
         "vehicle_data_path": None,
-        "annotations": {"object_detection": {"filepath": f"{folder}/annotations/object_detection.json", "project": "object_detection"}},
+        "annotations": {
+            "object_detection": {"filepath": f"{folder}/annotations/object_detection.json", "project": "object_detection"}
+        },
         "camera_frames": camera_frames,
         "lidar_frames": {"velodyne": lidar_frames},
     }
 
 
-def write_truth(root: Path, frame_id: str, labels: np.ndarray, instances: np.ndarray, record: dict, lidar_hits: np.ndarray) -> None:
+def write_truth(
+    root: Path, frame_id: str, labels: np.ndarray, instances: np.ndarray, record: dict, lidar_hits: np.ndarray
+) -> None:
     """Write OUT/truth/<id>.png (uint8 ids), <id>_instances.png (uint16), <id>.json, <id>_lidar_hits.npy."""
     folder = root / TRUTH_DIR
     folder.mkdir(parents=True, exist_ok=True)
