@@ -68,7 +68,8 @@ class _ShardWriter:
         self.folder, self.split, self.schema = folder, split, schema
         self.rows_per_shard = rows_per_shard
         self.count = max(1, math.ceil(total / rows_per_shard))
-        self.index, self.in_shard, self.nbytes = 0, 0, 0
+        self.index, self.in_shard = 0, 0
+        self.nbytes = 0  # uncompressed bytes of the written row groups (the card's num_bytes)
         self.pending: list[pa.Table] = []
         self.writer: pq.ParquetWriter | None = None
         self.paths: list[Path] = []
@@ -83,12 +84,14 @@ class _ShardWriter:
         if self.writer is not None:
             self.writer.close()
             path = self.paths[-1]
-            path.with_name(f".{path.name}.tmp").replace(path)
+            tmp = path.with_name(f".{path.name}.tmp")
+            metadata = pq.read_metadata(tmp)
+            self.nbytes += sum(metadata.row_group(i).total_byte_size for i in range(metadata.num_row_groups))
+            tmp.replace(path)
             self.writer = None
 
     def write(self, table: pa.Table) -> None:
         """Append rows; flushes row groups of exactly ROW_GROUP_ROWS rows (the last one may be short)."""
-        self.nbytes += table.nbytes
         while table.num_rows:
             if self.writer is None:
                 self._open()

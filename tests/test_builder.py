@@ -48,7 +48,7 @@ def test_layout_card_and_manifest(built_zod_sam, small_zod_tree):
             if count:
                 assert f"data/{geometry}/{split}-00000-of-00001.parquet" in files
     card = _front_matter(out / "README.md")
-    assert card["license"] == "mit" and "image-segmentation" in card["task_categories"]
+    assert card["license"] == "cc-by-sa-4.0" and "image-segmentation" in card["task_categories"]
     assert {c["config_name"] for c in card["configs"]} == {"frames-768", "frames-384"}
     info = {i["config_name"]: i for i in card["dataset_info"]}
     assert {s["name"]: s["num_examples"] for s in info["frames-384"]["splits"]} == {
@@ -88,7 +88,7 @@ _CLEAN_LOAD = textwrap.dedent(
         row = train[0]
         result[name] = {
             "splits": {s: ds[s].num_rows for s in ds},
-            "ids": {s: ds[s]["frame_id"] for s in ds},
+            "ids": {s: list(ds[s]["frame_id"]) for s in ds},
             "image": list(row["image"].size), "mode": row["sam_label"].mode,
             "label_names": train.features["prompts"][0]["label"].names if hasattr(train.features["prompts"], "__getitem__") else None,
             "points_cols": len(row["lidar_points"][0]) if row["lidar_points"] else 0,

@@ -73,11 +73,20 @@ def test_bad_config_field_is_named_without_traceback(tmp_path):
     assert "prompts.top_k" in done.stderr and "Traceback" not in done.stderr
 
 
+def test_build_errors_are_one_line(built_zod_sam, small_zod_tree, small_build_config_file, capsys):
+    out, _ = built_zod_sam
+    root, _ = small_zod_tree
+    argv = ["build", "zod", str(out), "--zod-root", str(root), "--frames", "all", "--config", str(small_build_config_file)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err == f"zod-sam: error: {out} already holds this build; pass --overwrite to rebuild it\n"
+
+
 def _batch_records(out: Path) -> list[Path]:
     return list((out / "_work" / "batches").glob("*.json")) if (out / "_work" / "batches").is_dir() else []
 
 
-def test_sigkill_then_resume_gives_the_uninterrupted_bytes(built_zod_sam, small_zod_tree, small_build_config_file, tmp_path):
+def test_sigkill_then_resume_gives_the_uninterrupted_bytes(built_zod_sam, small_zod_tree, small_build_config_file, tmp_path, capsys):
     reference, _ = built_zod_sam
     root, _ = small_zod_tree
     out = tmp_path / "killed"
@@ -93,12 +102,11 @@ def test_sigkill_then_resume_gives_the_uninterrupted_bytes(built_zod_sam, small_
     committed = len(_batch_records(out))
     assert 1 <= committed < 6
 
-    refused = _cli("build", "zod", str(out), "--zod-root", str(root), "--frames", "all", "--config", str(small_build_config_file))
-    assert refused.returncode == 2 and "--resume" in refused.stderr
-
-    resumed = _cli("build", "zod", str(out), "--zod-root", str(root), "--frames", "all", "--config", str(small_build_config_file), "--resume")
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert "built 6 of 6 frames" in resumed.stdout
+    argv = ["build", "zod", str(out), "--zod-root", str(root), "--frames", "all", "--config", str(small_build_config_file)]
+    assert main(argv) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert main([*argv, "--resume"]) == 0
+    assert "built 6 of 6 frames" in capsys.readouterr().out
     assert _files(out) == _files(reference)
 
 

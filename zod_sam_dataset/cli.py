@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from .config import ConfigError, ZodBuildConfig, load_config, parse_config
-from .splits import FrameListError, read_frame_list
+from .splits import read_frame_list
 
 #: The output geometries (equal to ``pipeline.GEOMETRIES``; kept here so ``--help`` need not import torch).
 GEOMETRIES: tuple[str, ...] = ("frames-768", "frames-384")
@@ -243,11 +243,12 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def _expected_errors() -> tuple[type[BaseException], ...]:
-    from .builders.work import BuildError
-    from .predictors import CheckpointError
-    from .sources.zod import SourceError
+    """Errors reported as one line (SourceError, CheckpointError and FrameListError are ValueErrors).
 
-    return (UsageError, ConfigError, FrameListError, BuildError, SourceError, CheckpointError, ValueError, OSError)
+    BuildError is added only once its (heavy) module is imported: before that it cannot be raised.
+    """
+    work = sys.modules.get("zod_sam_dataset.builders.work")
+    return (UsageError, ConfigError, ValueError, OSError) + ((work.BuildError,) if work else ())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
