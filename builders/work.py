@@ -239,7 +239,8 @@ def run_batches(
             on_progress(worker.run(batch))
         return
     threads = max(1, (os.cpu_count() or 1) // num_proc)
-    context = multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload([__name__])
     with context.Pool(num_proc, initializer=_init_worker, initargs=(plan, str(zod_root), str(work), threads)) as pool:
         for frames in pool.imap_unordered(_run_in_worker, todo):
             on_progress(frames)
