@@ -164,3 +164,61 @@ def test_ensemble_from_specialists_and_from_a_bundle(tmp_path, inputs):
         hub_load("ensemble", weights=str(bundle), vehicle=str(vehicle_path))
     with pytest.raises(RuntimeError, match="sha256 mismatch"):
         hub_load("ensemble", weights=str(bundle), weights_sha256="0" * 64)
+
+
+class _OneConv(torch.nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.conv = torch.nn.Conv2d(3, 5, kernel_size=3, padding=1)
+
+    def forward(self, rgb=None, lidar=None):
+        return self.conv(rgb)
+
+
+def test_count_flops_counts_two_flops_per_multiply_accumulate():
+    cards = _checkout_module("model_zoo.cards")
+    macs = 5 * 3 * 3 * 3 * 16 * 20  # out x in x k x k x H x W
+    assert cards.count_flops(_OneConv(), {"rgb": torch.zeros(1, 3, 16, 20)}) == 2 * macs
+
+
+def test_model_card_of_a_tiny_model_reports_its_own_numbers(tmp_path, monkeypatch, tiny_rgb, inputs):
+    cards = _checkout_module("model_zoo.cards")
+    zoo_weights = _checkout_module("model_zoo.weights")
+    card = cards.render_model_card("clft_base", mode="rgb", input_size=64, num_classes=3, **TINY)
+    params = sum(p.numel() for p in tiny_rgb.parameters())
+    flops = cards.count_flops(tiny_rgb, {"rgb": inputs[0]})  # a real CPU run, the card used the meta device
+    assert f"| parameters (this implementation) | {params / 1e6:.2f} M ({params:,}) |" in card
+    assert f"| FLOPs per forward pass, batch 1 | {flops / 1e9:.2f} GFLOPs at 64x64 |" in card
+    assert f"{flops / 2e9:.2f} GMACs" in card
+    assert "0 background, 1 vehicle, 2 sign" in card and "Not yet available" in card and "$" not in card
+    assert card.startswith("---\nlicense: mit\n")
+
+    meta = zoo_weights.WeightsMeta(
+        classes=("background", "vehicle", "sign", "human"), mode="rgb", dataset="ZOD-SAM", dataset_revision="r1",
+        license="CC-BY-SA-4.0", num_params=params, transforms=zoo_weights.Transforms(64, (0.5,) * 3, (0.5,) * 3),
+        metrics={"validation/mIoU": 0.123},
+    )
+    record = zoo_weights.Weights(name="CARD_TEST", sha256="a" * 64, meta=meta, url="https://example.org/card.pth")
+    zoo_weights.register_weights("clft_base", record)
+    try:
+        card = cards.render_model_card("clft_base", mode="rgb", input_size=64, **TINY)
+    finally:
+        zoo_weights.unregister_weights("CARD_TEST")
+    assert "| `CARD_TEST` | validation/mIoU | 0.123 |" in card and "a" * 64 in card
+    assert "Not yet available" not in card and "CC-BY-SA-4.0" in card
+
+
+def test_full_size_card_compares_with_the_published_count():
+    cards = _checkout_module("model_zoo.cards")
+    variants = _checkout_module("model_zoo.variants")
+    with torch.device("meta"):
+        ours = variants.count_parameters(variants.build_model("clft_hybrid", mode="fusion"))
+    card = cards.render_model_card("clft_hybrid_sign")
+    two_classes = ours - 2 * (32 + 1)  # the last 1x1 conv has 2 output channels instead of 4
+    assert f"| parameters (this implementation) | {two_classes / 1e6:.2f} M ({two_classes:,}) |" in card
+    card = cards.render_model_card("clft_hybrid")
+    unused = variants.reference_unused_parameters("clft_hybrid")
+    assert f"| parameters (this implementation) | {ours / 1e6:.2f} M ({ours:,}) |" in card
+    assert f"127.61 M, including {unused / 1e6:.2f} M of timm modules" in card
+    with pytest.raises(KeyError, match="no model card"):
+        cards.render_model_card("specialist")

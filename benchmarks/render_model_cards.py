@@ -1,0 +1,53 @@
+"""Render the model card of every entry point into cards/models/<entry>.md and print their numbers as JSON.
+
+    python benchmarks/render_model_cards.py [--out cards/models] [--mode fusion] [--input-size 384]
+
+Models are built on the meta device (no memory, no downloads); parameters and FLOPs are counted, the
+reference counts come from model_zoo.variants.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from model_zoo.cards import CARD_ENTRIES, write_model_cards  # noqa: E402
+
+_NUMBERS = {
+    "params": r"\| parameters \(this implementation\) \| [\d.]+ M \(([\d,]+)",
+    "gflops": r"\| FLOPs per forward pass, batch 1 \| ([\d.]+) GFLOPs",
+    "reference_params": r"\| parameters \(reference implementation, published\) \| ([^|]+) \|",
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=REPO / "cards" / "models")
+    parser.add_argument("--mode", default="fusion", choices=("rgb", "lidar", "fusion"))
+    parser.add_argument("--input-size", type=int, default=384)
+    args = parser.parse_args()
+    start = time.perf_counter()
+    paths = write_model_cards(args.out, CARD_ENTRIES, mode=args.mode, input_size=args.input_size)
+    report = {}
+    for path in paths:
+        text = path.read_text(encoding="utf-8")
+        found = {key: re.search(pattern, text).group(1).strip() for key, pattern in _NUMBERS.items()}
+        report[path.stem] = {
+            "card": str(path.relative_to(REPO) if path.is_relative_to(REPO) else path),
+            "params": int(found["params"].replace(",", "")),
+            "gflops": float(found["gflops"]),
+            "reference_params": found["reference_params"],
+        }
+    print(json.dumps({"mode": args.mode, "input_size": args.input_size, "seconds": round(time.perf_counter() - start, 1),
+                      "models": report}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
