@@ -148,7 +148,9 @@ def build_zod(
     if not frame_ids:
         raise BuildError("no frames to build (empty frame list or tree)")
     plan = make_plan(config, frame_ids, geometries, split_mode=split_mode, synthetic=synthetic, batch_frames=batch_frames)
-    plan = replace(plan, inputs=_index_inputs(zod_root, config))
+    checkpoint = config.predictor.sam_checkpoint if config.predictor.backend == "sam" else None
+    weights = {checkpoint: sha256_file(checkpoint)} if checkpoint and Path(checkpoint).is_file() else {}
+    plan = replace(plan, inputs=_index_inputs(zod_root, config), weights=weights)
     plan = _prepare_output(out, plan, resume=resume, overwrite=overwrite)
     if plan is None:
         import json

@@ -185,6 +185,11 @@ def stats_geometry(plan: BuildPlan) -> str:
 def _render_card(plan, counts, nbytes, sizes, table, figures: list[str], skipped: int, built: int) -> str:
     template = string.Template((resources.files("zod_sam_dataset.cards") / "dataset_card.md").read_text(encoding="utf-8"))
     config = plan.build_config
+    geometry_rows = {
+        "frames-768": f"| `frames-768` | short side {config.geometry.output_short_side}, aspect kept (the released geometry) |",
+        "frames-384": f"| `frames-384` | {config.geometry.square_size}x{config.geometry.square_size} squashed "
+        "(what training and the paper's statistics use) |",
+    }
     split_rows = ["| split | frames |", "|---|---:|"] + [f"| {s} | {counts[s]:,} |" for s in SPLITS]
     source_note = (
         "**This build is synthetic** (the embedded default: a small generated ZOD tree, not real recordings); "
@@ -203,6 +208,7 @@ def _render_card(plan, counts, nbytes, sizes, table, figures: list[str], skipped
         source_note=source_note,
         package_version=__version__,
         fingerprint=plan.fingerprint,
+        geometry_table="\n".join(geometry_rows[g] for g in plan.geometries),
         split_table="\n".join(split_rows),
         split_note=split_note,
         stats_config=stats_geometry(plan),
@@ -277,6 +283,7 @@ def assemble(out: str | Path, plan: BuildPlan, work_dirs: Sequence[Path], input_
         "versions": software_versions(),
         "threads": thread_counts(),
         "inputs": dict(sorted(inputs.items())),
+        "weights": dict(sorted(plan.weights.items())),
         "outputs": hash_outputs(out, outputs),
     }
     write_atomic(out / MANIFEST_NAME, dump_json(manifest))

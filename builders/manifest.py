@@ -70,8 +70,18 @@ def dump_json(data: object) -> bytes:
     return (json.dumps(data, sort_keys=True, indent=2, ensure_ascii=False) + "\n").encode("utf-8")
 
 
+def _default_mode() -> int:
+    """Permissions of a newly created regular file under the current umask (0o644 for umask 022)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def write_atomic(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
+    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``.
+
+    The file gets ordinary permissions (not the private 0o600 of ``mkstemp``).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -80,6 +90,7 @@ def write_atomic(path: str | Path, data: bytes) -> None:
             stream.write(data)
             stream.flush()
             os.fsync(stream.fileno())
+        os.chmod(tmp, _default_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -95,7 +106,8 @@ def hash_outputs(out: str | Path, relative_paths: list[str]) -> dict[str, str]:
 def verify(out: str | Path, zod_root: str | Path | None = None) -> list[str]:
     """Re-hash a built folder against its manifest; returns one line per problem (empty when it matches).
 
-    Checks every output listed (missing or changed) and, when ``zod_root`` is given, every input.
+    Checks every output listed (missing or changed) and, when ``zod_root`` is given, every input and
+    the predictor weights (recorded by absolute path).
     Raises FileNotFoundError / ValueError when the folder has no readable manifest.
     """
     out = Path(out)
@@ -111,6 +123,7 @@ def verify(out: str | Path, zod_root: str | Path | None = None) -> list[str]:
     problems = _compare(out, manifest.get("outputs", {}), "output")
     if zod_root is not None:
         problems += _compare(Path(zod_root), manifest.get("inputs", {}), "input")
+        problems += _compare(Path("/"), manifest.get("weights", {}), "weights file")
     return problems
 
 

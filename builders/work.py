@@ -57,6 +57,7 @@ class BuildPlan:
         synthetic: whether the frames come from the embedded synthetic tree.
         batch_frames: frames per committed batch.
         inputs: inputs read outside the frames (the ZOD index), path relative to the root -> sha256.
+        weights: predictor weights read (the SAM checkpoint), absolute path -> sha256.
     """
 
     config: str
@@ -67,6 +68,7 @@ class BuildPlan:
     synthetic: bool
     batch_frames: int
     inputs: dict[str, str] = field(default_factory=dict)
+    weights: dict[str, str] = field(default_factory=dict)
 
     @property
     def build_config(self) -> ZodBuildConfig:

@@ -63,6 +63,8 @@ def test_layout_card_and_manifest(built_zod_sam, small_zod_tree):
     assert any(p.endswith(".jpg") for p in manifest["inputs"]) and any(p.endswith(".npy") for p in manifest["inputs"])
     assert manifest["config"]["predictor"]["backend"] == "box"
     assert verify(out) == []
+    parquet_mode = next((out / "data").rglob("*.parquet")).stat().st_mode
+    assert {(out / name).stat().st_mode for name in ("README.md", "manifest.json", "build_report.json")} == {parquet_mode}
 
 
 def test_parquet_row_groups_are_fixed_and_rows_sorted(built_zod_sam):

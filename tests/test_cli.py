@@ -82,6 +82,18 @@ def test_build_errors_are_one_line(built_zod_sam, small_zod_tree, small_build_co
     assert err == f"zod-sam: error: {out} already holds this build; pass --overwrite to rebuild it\n"
 
 
+def test_synth_zod_writes_a_tree_the_devkit_reads(tmp_path, capsys):
+    from zod_sam_dataset.config import ZodSourceConfig
+    from zod_sam_dataset.sources.zod import ZodSource
+
+    out = tmp_path / "tree"
+    assert main(["synth", "zod", str(out), "--frames", "2", "--seed", "4", "--image-size", "320x180"]) == 0
+    assert "2 frames" in capsys.readouterr().out
+    source = ZodSource(out, ZodSourceConfig(version="mini"))
+    assert len(source.frame_ids()) == 2
+    assert source.read(source.frame_ids()[0], with_lidar=False).image.shape == (180, 320, 3)
+
+
 def _batch_records(out: Path) -> list[Path]:
     return list((out / "_work" / "batches").glob("*.json")) if (out / "_work" / "batches").is_dir() else []
 

@@ -37,6 +37,16 @@ def _shard(text: str) -> tuple[int, int]:
     return index, count
 
 
+def _size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WxH (e.g. 640x360), got {text!r}") from None
+    if width < 16 or height < 16:
+        raise argparse.ArgumentTypeError(f"image sides must be >= 16, got {text!r}")
+    return width, height
+
+
 def _positive(text: str) -> int:
     try:
         value = int(text)
@@ -81,14 +91,12 @@ def _tqdm_progress(total: int) -> Callable[[int], None]:
 def cmd_synth_zod(args: argparse.Namespace) -> int:
     from .sources.synthetic_zod import write_synthetic_zod
 
-    ids = write_synthetic_zod(Path(args.out), frames=args.frames, seed=args.seed)
+    ids = write_synthetic_zod(Path(args.out), frames=args.frames, seed=args.seed, image_size=args.image_size, progress=True)
     print(f"wrote a synthetic ZOD tree of {len(ids)} frames to {args.out} (exact labels in {Path(args.out) / 'truth'})")
     return 0
 
 
 def cmd_build_zod(args: argparse.Namespace) -> int:
-    from .builders.build import build_zod, embedded_zod_root
-
     synthetic = args.zod_root is None
     if not synthetic and not Path(args.zod_root).is_dir():
         raise UsageError(f"--zod-root {args.zod_root} is not a folder")
@@ -99,6 +107,8 @@ def cmd_build_zod(args: argparse.Namespace) -> int:
         frames = None
     else:
         frames = read_frame_list(args.frames)
+    from .builders.build import build_zod, embedded_zod_root  # heavy (torch): only once the input is checked
+
     if synthetic:
         zod_root = embedded_zod_root()
         version = _synthetic_version(zod_root)
@@ -215,6 +225,7 @@ def make_parser() -> argparse.ArgumentParser:
     synth_zod.add_argument("out", help="output folder")
     synth_zod.add_argument("--frames", type=_positive, default=8, help="number of frames (default 8)")
     synth_zod.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    synth_zod.add_argument("--image-size", type=_size, default=(3848, 2168), help="camera image WxH (default 3848x2168)")
     synth_zod.set_defaults(handler=cmd_synth_zod)
 
     build = commands.add_parser("build", help="build a dataset folder (Parquet + card + manifest)")
