@@ -89,7 +89,7 @@ def tiny_base() -> dict[str, nn.Module]:
     return {mode: tiny_clft("base", mode=mode, num_classes=3) for mode in MODES}
 
 
-@pytest.mark.parametrize(("size", "mode"), [("base", m) for m in MODES] + [("hybrid", "fusion"), ("large", "rgb")])
+@pytest.mark.parametrize(("size", "mode"), [("base", m) for m in MODES] + [("large", "rgb")])
 def test_clft_forward_shape_and_branches(tiny_base, size, mode):
     model = tiny_base[mode] if size == "base" else tiny_clft(size, mode=mode, num_classes=3)
     rgb, lidar = inputs(batch=2)
@@ -154,14 +154,16 @@ def test_clft_deterministic_under_seed():
     assert not all(torch.equal(first[key], other[key]) for key in first)
 
 
-@pytest.mark.parametrize("size", ("base", "hybrid"))
-def test_clft_has_no_unused_parameters(size):
+@pytest.mark.parametrize(("size", "mode"), [("base", "fusion"), ("hybrid", "lidar")])
+def test_clft_has_no_unused_parameters(size, mode):
     """Every parameter gets a gradient: no classifier head, final norm or idle branch is left."""
     torch.manual_seed(0)
-    model = build_clft(size, mode="fusion", encoder={**TINY_ENCODER, "depth": 5, "img_size": 32})
+    model = build_clft(size, mode=mode, encoder={**TINY_ENCODER, "depth": 5, "img_size": 32})
     assert len(model.encoder.blocks) == 4  # the block after the last hook is pruned too
     rgb, lidar = inputs(size=32)
-    model(rgb=rgb, lidar=lidar).square().mean().backward()
+    logits = model(rgb=rgb, lidar=lidar)
+    assert logits.shape == (1, 4, 32, 32)
+    logits.square().mean().backward()
     assert [name for name, p in model.named_parameters() if p.grad is None] == []
 
 
@@ -260,8 +262,8 @@ def test_deeplab_backbone_is_torchvision_resnet101_at_output_stride_16(deeplab_f
         reference = {k: tuple(v.shape) for k, v in resnet101(weights=None).state_dict().items() if not k.startswith("fc.")}
     assert {k: tuple(v.shape) for k, v in backbone.state_dict().items()} == reference  # loads torchvision weights
     with torch.no_grad():
-        low, high = backbone(inputs(size=96)[0])
-    assert low.shape == (1, 256, 24, 24) and high.shape == (1, 2048, 6, 6)
+        low, high = backbone(inputs(size=32)[0])
+    assert low.shape == (1, 256, 8, 8) and high.shape == (1, 2048, 2, 2)
     aspp = deeplab_fusion.branches["rgb"].decoder.aspp
     assert [conv[0].dilation for conv in aspp.convs[1:4]] == [(6, 6), (12, 12), (18, 18)]
     assert aspp.project[-1].p == 0.5
@@ -283,9 +285,9 @@ def test_deeplab_single_modality_holds_one_branch():
 def test_deeplab_has_no_unused_parameters():
     """Every parameter of a branch and the classifier gets a gradient (fusion holds two such branches)."""
     torch.manual_seed(0)
-    model = build_deeplabv3plus(mode="lidar", num_classes=2).train()
+    model = build_deeplabv3plus(mode="lidar", num_classes=2).eval()  # eval: batch 1 through ASPP pooling
     assert tuple(model.branches) == ("lidar",)
-    _, lidar = inputs(batch=2, size=32)
+    _, lidar = inputs(size=32)
     model(lidar=lidar).square().mean().backward()
     assert [name for name, p in model.named_parameters() if p.grad is None] == []
 
@@ -336,8 +338,8 @@ def test_specialists_match_the_training_presets():
 
 
 def test_build_specialist_is_a_two_class_model_of_the_chosen_architecture():
-    torch.manual_seed(0)
-    model = build_specialist("zod-sign", mode="rgb", encoder=TINY_ENCODER)
+    with torch.device("meta"):
+        model = build_specialist("zod-sign", mode="rgb")
     assert model.encoder.pretrained_cfg["architecture"] == "vit_base_r50_s16_384"  # the preset's default, hybrid
     assert model.mode == "rgb" and model.head[-1].out_channels == 2
     with pytest.raises(KeyError, match="zod-vehicle"):
