@@ -20,6 +20,7 @@ from safetensors import safe_open
 from safetensors.torch import save_file
 from torch import nn
 
+from .clft import check_mode
 from .specialists import build_specialist
 from .variants import get_variant
 from .weights import WeightsError, load_checked_state_dict, load_state_dict_file
@@ -91,7 +92,11 @@ def _bundle_record(ensemble: SpecialistEnsemble, metadata: dict) -> dict:
     missing = [key for key in ("architecture", "mode") if key not in metadata]
     if missing:
         raise EnsembleBundleError(f"ensemble bundle metadata needs {', '.join(missing)} to rebuild the specialists")
-    get_variant(metadata["architecture"])
+    try:
+        get_variant(metadata["architecture"])
+        check_mode(metadata["mode"])
+    except (KeyError, ValueError) as error:
+        raise EnsembleBundleError(f"ensemble bundle metadata: {error}") from None
     for name, member in ensemble.members().items():
         member_mode = getattr(member, "mode", metadata["mode"])
         if member_mode != metadata["mode"]:

@@ -31,6 +31,7 @@ class ModelVariant:
         reference_params_m: published parameter count in millions with 4 classes, per mode.
         reference_unused: names of the timm encoder's modules that the published count includes although
             the network never uses them (our models do not hold them).
+        timm_name: the timm encoder a CLFT variant wraps (None for other families).
     """
 
     name: str
@@ -38,16 +39,17 @@ class ModelVariant:
     build: Callable[..., nn.Module]
     reference_params_m: Mapping[str, float]
     reference_unused: tuple[str, ...] = ()
-
-    @property
-    def timm_name(self) -> str | None:
-        """The timm encoder a CLFT variant wraps (None for other families)."""
-        return CLFT_VARIANTS[self.name.removeprefix("clft_")].timm_name if self.family == "clft" else None
+    timm_name: str | None = None
 
 
 def _clft(size: str, reference_m: float) -> ModelVariant:
     return ModelVariant(
-        f"clft_{size}", "clft", partial(build_clft, size), MappingProxyType({"fusion": reference_m}), ("head", "norm")
+        f"clft_{size}",
+        "clft",
+        partial(build_clft, size),
+        MappingProxyType({"fusion": reference_m}),
+        reference_unused=("head", "norm"),
+        timm_name=CLFT_VARIANTS[size].timm_name,
     )
 
 

@@ -426,6 +426,9 @@ def test_bundle_errors_name_the_problem(ensemble, tmp_path):
         save_ensemble_bundle(ensemble, tmp_path / "a.safetensors", {"mode": "rgb"})
     with pytest.raises(EnsembleBundleError, match="mode"):
         save_ensemble_bundle(ensemble, tmp_path / "a.safetensors", {"architecture": "clft_base", "mode": "fusion"})
+    with pytest.raises(EnsembleBundleError, match="unet"):
+        save_ensemble_bundle(ensemble, tmp_path / "a.safetensors", {"architecture": "unet", "mode": "rgb"})
+    assert not (tmp_path / "a.safetensors").exists()
 
     good = save_ensemble_bundle(
         ensemble, tmp_path / "good.safetensors",
