@@ -20,6 +20,12 @@ repositories; facts only) are:
 template filled from the regex's named groups (translated by the rule's lookups) or None for a key
 known to be unused. A key no rule matches is an error naming it.
 
+Converted weights load exactly, but the reference's forward differs from SPEC (and from ours) in places,
+so its outputs are not reproduced bit for bit: its residual conv units use an in-place ReLU, so their skip
+path carries relu(x) instead of x; its CLFT runs the encoder once, on the ``lidar`` argument, and feeds
+those activations to both branches in ``cross_fusion``; its DeepLabV3+ interpolates with
+``align_corners=True``.
+
 Checkpoints are read with ``torch.load(weights_only=True)``; when a file also holds numpy scalars
 (e.g. a metric saved as ``np.float64``), those numpy number types, and nothing else, are admitted in
 addition. Any other Python object is refused (:class:`UnsafeCheckpointError`) without being run.

@@ -14,7 +14,7 @@ from zod_sam_dataset.model_zoo.convert import ConversionError, convert_reference
 from zod_sam_dataset.model_zoo.hub import create_model
 from zod_sam_dataset.model_zoo.weights import StateDictMismatchError, UnsafeCheckpointError
 
-TINY = {"img_size": 64, "encoder": {"embed_dim": 32, "depth": 4, "num_heads": 2, "hooks": (0, 1, 2, 3)}}
+TINY = {"img_size": 32, "encoder": {"embed_dim": 32, "depth": 4, "num_heads": 2, "hooks": (0, 1, 2, 3)}}
 
 #: Our CLFT key -> the authors' key (their module names: transformer_encoders, reassembles_RGB/XYZ with
 #: read.project / resample.conv1 / resample.conv2, fusions.<i>.res_conv_rgb/xyz/res_conv2.conv1/conv2,
@@ -53,7 +53,7 @@ def _to_reference(key: str, table) -> str:
 
 def _reference_checkpoint(path, model_state: dict, table, extras: dict | None = None, legacy: bool = False) -> None:
     """Write ``model_state`` in the authors' layout and trainer wrapper (with a numpy metric, as numbers go)."""
-    state = OrderedDict((_to_reference(k, table), v.clone()) for k, v in model_state.items())
+    state = OrderedDict((_to_reference(k, table), v) for k, v in model_state.items())
     state.update(extras or {})
     checkpoint = {
         "epoch": 7,
@@ -71,7 +71,7 @@ def _tiny_clft(mode: str, seed: int = 0):
 
 def _inputs():
     generator = torch.Generator().manual_seed(5)
-    return torch.randn(1, 3, 64, 64, generator=generator), torch.randn(1, 3, 64, 64, generator=generator)
+    return torch.randn(1, 3, 32, 32, generator=generator), torch.randn(1, 3, 32, 32, generator=generator)
 
 
 @pytest.mark.parametrize("legacy", [False, True], ids=["zip", "legacy-pickle"])
@@ -107,8 +107,9 @@ def test_clft_rgb_conversion_drops_the_unused_lidar_branch(tmp_path):
 
 
 def test_deeplab_fusion_and_flat_rgb_layouts_map_onto_every_key(tmp_path):
-    torch.manual_seed(0)
-    source = create_model("deeplabv3plus", mode="fusion", num_classes=4).state_dict()
+    with torch.device("meta"):  # only names and shapes are needed: fill each tensor with its own index
+        layout = create_model("deeplabv3plus", mode="fusion", num_classes=4).state_dict()
+    source = {k: torch.full(v.shape, float(i), dtype=v.dtype) for i, (k, v) in enumerate(layout.items())}
     path = tmp_path / "fusion.pth"
     _reference_checkpoint(path, source, _DEEPLAB_TO_REFERENCE)
     state = convert_reference_checkpoint(path, architecture="deeplabv3plus", mode="fusion", num_classes=4)

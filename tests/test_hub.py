@@ -11,7 +11,7 @@ import torch
 from safetensors.torch import save_file
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = {"img_size": 64, "encoder": {"embed_dim": 32, "depth": 4, "num_heads": 2, "hooks": [0, 1, 2, 3]}}
+TINY = {"img_size": 32, "encoder": {"embed_dim": 32, "depth": 4, "num_heads": 2, "hooks": [0, 1, 2, 3]}}
 
 
 def hub_load(entry: str, **kwargs):
@@ -30,7 +30,7 @@ def _checkout_module(name: str):
 @pytest.fixture(scope="module")
 def inputs():
     generator = torch.Generator().manual_seed(3)
-    return torch.randn(1, 3, 64, 64, generator=generator), torch.randn(1, 3, 64, 64, generator=generator)
+    return torch.randn(1, 3, 32, 32, generator=generator), torch.randn(1, 3, 32, 32, generator=generator)
 
 
 def _run(model, inputs):
@@ -51,24 +51,24 @@ def test_hubconf_exports_exactly_the_entry_points():
 def test_clft_entry_points_build_tiny_fusion_models(entry, inputs):
     model = hub_load(entry, mode="fusion", num_classes=3, **TINY)
     assert model.mode == "fusion" and model.num_classes == 3
-    assert _run(model, inputs).shape == (1, 3, 64, 64)
+    assert _run(model, inputs).shape == (1, 3, 32, 32)
 
 
 def test_single_modality_entry_point_holds_only_its_branch(inputs):
     model = hub_load("clft_base", mode="lidar", **TINY)
     assert not any(".rgb." in key for key in model.state_dict())
-    assert _run(model, inputs).shape == (1, 4, 64, 64)
+    assert _run(model, inputs).shape == (1, 4, 32, 32)
 
 
 def test_deeplab_entry_point(inputs):
     model = hub_load("deeplabv3plus", mode="rgb", num_classes=2)
-    assert _run(model, inputs).shape == (1, 2, 64, 64)
+    assert _run(model, inputs).shape == (1, 2, 32, 32)
 
 
 def test_generic_specialist_entry_point(inputs):
     model = hub_load("specialist", name="iseauto-human", architecture="clft_base", mode="rgb", **TINY)
     assert model.num_classes == 2 and model.mode == "rgb"
-    assert _run(model, inputs).shape == (1, 2, 64, 64)
+    assert _run(model, inputs).shape == (1, 2, 32, 32)
 
 
 @pytest.mark.slow
@@ -148,7 +148,7 @@ def test_ensemble_from_specialists_and_from_a_bundle(tmp_path, inputs):
 
     model = hub_load("ensemble", vehicle=str(vehicle_path), architecture="clft_base", mode="fusion", **TINY)
     probabilities = _run(model, inputs)
-    assert probabilities.shape == (1, 4, 64, 64)
+    assert probabilities.shape == (1, 4, 32, 32)
     rgb, lidar = inputs
     with torch.no_grad():
         p_vehicle = vehicle(rgb=rgb, lidar=lidar).softmax(dim=1)[:, 1]
@@ -184,11 +184,11 @@ def test_count_flops_counts_two_flops_per_multiply_accumulate():
 def test_model_card_of_a_tiny_model_reports_its_own_numbers(tmp_path, monkeypatch, tiny_rgb, inputs):
     cards = _checkout_module("model_zoo.cards")
     zoo_weights = _checkout_module("model_zoo.weights")
-    card = cards.render_model_card("clft_base", mode="rgb", input_size=64, num_classes=3, **TINY)
+    card = cards.render_model_card("clft_base", mode="rgb", input_size=32, num_classes=3, **TINY)
     params = sum(p.numel() for p in tiny_rgb.parameters())
     flops = cards.count_flops(tiny_rgb, {"rgb": inputs[0]})  # a real CPU run, the card used the meta device
     assert f"| parameters (this implementation) | {params / 1e6:.2f} M ({params:,}) |" in card
-    assert f"| FLOPs per forward pass, batch 1 | {flops / 1e9:.2f} GFLOPs at 64x64 |" in card
+    assert f"| FLOPs per forward pass, batch 1 | {flops / 1e9:.2f} GFLOPs at 32x32 |" in card
     assert f"{flops / 2e9:.2f} GMACs" in card
     assert "0 background, 1 vehicle, 2 sign" in card and "Not yet available" in card and "$" not in card
     assert card.startswith("---\nlicense: mit\n")
@@ -201,7 +201,7 @@ def test_model_card_of_a_tiny_model_reports_its_own_numbers(tmp_path, monkeypatc
     record = zoo_weights.Weights(name="CARD_TEST", sha256="a" * 64, meta=meta, url="https://example.org/card.pth")
     zoo_weights.register_weights("clft_base", record)
     try:
-        card = cards.render_model_card("clft_base", mode="rgb", input_size=64, **TINY)
+        card = cards.render_model_card("clft_base", mode="rgb", input_size=32, **TINY)
     finally:
         zoo_weights.unregister_weights("CARD_TEST")
     assert "| `CARD_TEST` | validation/mIoU | 0.123 |" in card and "a" * 64 in card
