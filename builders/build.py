@@ -7,6 +7,7 @@ Hub folder; with ``shard=(i, n)`` it builds only shard ``i`` of ``n`` into its o
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -92,8 +93,6 @@ def _prepare_output(out: Path, plan: BuildPlan, *, resume: bool, overwrite: bool
             raise BuildError(f"{out} holds an unfinished build; pass --resume to continue it or --overwrite to start over")
         return existing
     elif (out / MANIFEST_NAME).is_file():
-        import json
-
         manifest = json.loads((out / MANIFEST_NAME).read_text(encoding="utf-8"))
         same = manifest.get("fingerprint") == plan.fingerprint and manifest.get("geometries") == list(plan.geometries)
         if not same:
@@ -153,8 +152,6 @@ def build_zod(
     plan = replace(plan, inputs=_index_inputs(zod_root, config), weights=weights)
     plan = _prepare_output(out, plan, resume=resume, overwrite=overwrite)
     if plan is None:
-        import json
-
         return json.loads((out / "build_report.json").read_text(encoding="utf-8"))
     batches = plan.shard_batches(*shard) if shard else plan.batches()
     run_batches(plan, zod_root, out / WORK_DIR, batches, num_proc=num_proc, on_progress=progress(sum(map(len, batches))))

@@ -94,6 +94,27 @@ def test_synth_zod_writes_a_tree_the_devkit_reads(tmp_path, capsys):
     assert source.read(source.frame_ids()[0], with_lidar=False).image.shape == (180, 320, 3)
 
 
+def test_without_zod_root_builds_the_embedded_tree_with_grabcut(small_zod_tree, tmp_path, monkeypatch, capsys):
+    """The embedded default path: the cached synthetic tree (pre-seeded here with the small test tree
+    so that the test stays fast) and the grabcut predictor unless one is named."""
+    root, ids = small_zod_tree
+    cache = tmp_path / "cache"
+    shutil.copytree(root, cache / "synthetic-zod-f8-s0")
+    monkeypatch.setenv("ZOD_SAM_CACHE", str(cache))
+    config = tmp_path / "small.yaml"
+    config.write_text("predictor:\n  working_long_side: 160\ngeometry:\n  output_short_side: 90\n  square_size: 48\n")
+    frames = tmp_path / "frames.txt"
+    frames.write_text(f"{ids[0]}\n{ids[1]}\n")
+    out = tmp_path / "out"
+    assert main(["build", "zod", str(out), "--config", str(config), "--geometry", "frames-384", "--frames", str(frames)]) == 0
+    assert "built 2 of 2 frames" in capsys.readouterr().out
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["predictor"]["backend"] == "grabcut" and manifest["synthetic"] is True
+    readme = (out / "README.md").read_text()
+    assert "license: mit" in readme and "This build is synthetic" in readme
+    assert {p.parent.name for p in (out / "data").rglob("*.parquet")} == {"frames-384"}
+
+
 def _batch_records(out: Path) -> list[Path]:
     return list((out / "_work" / "batches").glob("*.json")) if (out / "_work" / "batches").is_dir() else []
 

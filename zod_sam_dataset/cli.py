@@ -61,8 +61,8 @@ def _build_config(args: argparse.Namespace, default_backend: str) -> ZodBuildCon
     """The config file (or defaults) with the command-line overrides applied."""
     base = load_config(args.config) if args.config else ZodBuildConfig()
     data = base.model_dump(mode="json")
-    backend = args.predictor or (default_backend if not args.config else data["predictor"]["backend"])
-    data["predictor"]["backend"] = backend
+    file_sets_backend = args.config is not None and "backend" in base.predictor.model_fields_set
+    data["predictor"]["backend"] = args.predictor or (data["predictor"]["backend"] if file_sets_backend else default_backend)
     if args.sam_checkpoint:
         data["predictor"]["sam_checkpoint"] = str(Path(args.sam_checkpoint).resolve())
     if args.sam_model:
@@ -109,15 +109,7 @@ def cmd_build_zod(args: argparse.Namespace) -> int:
         frames = read_frame_list(args.frames)
     from .builders.build import build_zod, embedded_zod_root  # heavy (torch): only once the input is checked
 
-    if synthetic:
-        zod_root = embedded_zod_root()
-        version = _synthetic_version(zod_root)
-        if config.source.version != version:
-            config = parse_config(
-                ZodBuildConfig, {**config.model_dump(mode="json"), "source": {**config.source.model_dump(), "version": version}}
-            )
-    else:
-        zod_root = Path(args.zod_root)
+    zod_root = embedded_zod_root() if synthetic else Path(args.zod_root)
     geometries = GEOMETRIES if args.geometry == "all" else (args.geometry,)
     report = build_zod(
         args.out,
@@ -139,14 +131,6 @@ def cmd_build_zod(args: argparse.Namespace) -> int:
     else:
         _print_build_summary(args.out, report)
     return 0
-
-
-def _synthetic_version(zod_root: Path) -> str:
-    """Index version a synthetic tree carries (``mini`` preferred when both exist)."""
-    for version in ("mini", "full"):
-        if (zod_root / f"trainval-frames-{version}.json").is_file():
-            return version
-    raise UsageError(f"the synthetic tree {zod_root} holds no trainval-frames-*.json index")
 
 
 def _print_build_summary(out: str, report: dict) -> None:
