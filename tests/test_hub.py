@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import subprocess
 import sys
 from pathlib import Path
 
@@ -45,6 +46,19 @@ def test_hubconf_exports_exactly_the_entry_points():
     assert exported == set(_checkout_module("model_zoo.hub").ENTRY_POINTS)
     assert set(hubconf.dependencies) >= {"torch", "torchvision", "timm", "safetensors"}
     assert all(getattr(hubconf, name).__doc__ for name in exported)
+
+
+@pytest.mark.slow
+def test_hub_checkout_works_without_the_package_installed():
+    script = (
+        "import sys; sys.modules['zod_sam_dataset'] = None\n"  # makes `import zod_sam_dataset` fail
+        "import torch\n"
+        f"m = torch.hub.load({str(REPO)!r}, 'clft_base', source='local', verbose=False, mode='rgb', **{TINY!r})\n"
+        "print(type(m).__module__, m(rgb=torch.zeros(1, 3, 32, 32)).shape[1])\n"
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd="/", timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["model_zoo.clft", "4"]
 
 
 @pytest.mark.parametrize("entry", ["clft_base", "clft_hybrid", "clft_large"])
