@@ -34,7 +34,7 @@ TORCH_SUFFIXES = (".pth", ".pt", ".bin", ".ckpt")
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 _ERROR_EXAMPLES = 5  # how many offending keys an error message names
 #: how torch's weights-only unpickler names a refused global in its message
-_REFUSED_GLOBAL = re.compile(r"(?:Unsupported global: GLOBAL |but got <class ')([\w.]+)")
+_REFUSED_GLOBAL = re.compile(r"(?:Unsupported global: GLOBAL |unsupported GLOBAL |but got <class ')([\w.]+)")
 
 
 class WeightsError(RuntimeError):

@@ -144,10 +144,11 @@ class _Payload:
         return (os.system, ("echo pwned > /dev/null",))
 
 
-def test_pickled_code_is_refused_not_run(tmp_path):
+@pytest.mark.parametrize("legacy", [False, True], ids=["zip", "legacy-pickle"])
+def test_pickled_code_is_refused_not_run(tmp_path, legacy):
     path = tmp_path / "evil.pth"
-    torch.save({"weight": torch.ones(1), "payload": _Payload()}, path)
-    with pytest.raises(UnsafeCheckpointError, match="system"):
+    torch.save({"weight": torch.ones(1), "payload": _Payload()}, path, _use_new_zipfile_serialization=not legacy)
+    with pytest.raises(UnsafeCheckpointError, match=r"allowlist \(posix.system\)|allowlist \(nt.system\)"):
         load_state_dict_file(path, None)
 
 
