@@ -5,7 +5,7 @@ Prints one JSON object. Usage:
     python benchmarks/bench_build.py [--frames 50] [--image-size 3848x2168] [--work DIR]
 
 Each build runs ``zod-sam build zod`` with the box predictor in a subprocess; peak RSS is the
-largest resident set of that process tree (``os.wait4``). Reading compares ``load_dataset(...,
+largest resident set of any one process of that build (``os.wait4``; workers count separately). Reading compares ``load_dataset(...,
 "frames-384").with_format("torch")`` in a ``DataLoader`` against the same images, labels and LiDAR
 images read from PNG files with OpenCV.
 """
@@ -32,7 +32,7 @@ COLUMNS = ("image", "camera_label", "lidar_image")
 def timed_build(tree: Path, out: Path, num_proc: int) -> dict:
     """Run one build in a subprocess; returns seconds and the peak RSS (MiB) of its process tree."""
     argv = [sys.executable, "-m", "zod_sam_dataset.cli", "build", "zod", str(out), "--zod-root", str(tree)]
-    argv += ["--predictor", "box", "--num-proc", str(num_proc)]
+    argv += ["--frames", "all", "--predictor", "box", "--num-proc", str(num_proc)]
     start = time.perf_counter()
     process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     _, status, usage = os.wait4(process.pid, 0)
