@@ -136,6 +136,11 @@ def _metrics_section(records: Iterable[Weights]) -> str:
     return "\n".join(["| weights | metric | value |", "|---|---|---|", *rows])
 
 
+def _licenses(records: Iterable[Weights]) -> str:
+    licenses = sorted({w.meta.license for w in records})
+    return ": " + ", ".join(licenses) if licenses else " (none published yet)"
+
+
 def _describe(entry: str, overrides: Mapping) -> tuple[str, str | None, tuple[str, ...], int]:
     """(architecture, specialist preset, classes, number of member networks) of a card entry."""
     if entry not in CARD_ENTRIES:
@@ -169,8 +174,9 @@ def render_model_card(entry: str, *, mode: str = DEFAULT_MODE, input_size: int =
     if preset is not None:
         text += f" Specialist: trained with the `{preset}` preset, two output classes."
     if entry == "ensemble":
+        members_text = ", ".join(specialist_group(p, architecture) for p in ENSEMBLE_MEMBERS.values())
         text = (
-            f"Ensemble of the vehicle, sign and human specialists ({', '.join(specialist_group(p, architecture) for p in ENSEMBLE_MEMBERS.values())}), "
+            f"Ensemble of the vehicle, sign and human specialists ({members_text}), "
             f"each a two-class {architecture}; with p_k the softmax probability of specialist k's class, the output "
             f"is [1 - max_k p_k, p_vehicle, p_sign, p_human]. Stored as one bundle file.\n\n{text}"
         )
@@ -196,7 +202,7 @@ def render_model_card(entry: str, *, mode: str = DEFAULT_MODE, input_size: int =
         "metrics": _metrics_section(records),
         "load_arguments": f'mode="{mode}", weights=None',
         "license_id": "mit",
-        "license": _LICENSE.format(weights=": " + ", ".join(sorted({w.meta.license for w in records})) if records else " (none published yet)"),
+        "license": _LICENSE.format(weights=_licenses(records)),
     }
     return Template(TEMPLATE_PATH.read_text(encoding="utf-8")).substitute(fields)
 

@@ -353,7 +353,9 @@ def download_weights(weights: Weights, *, cache_dir: str | os.PathLike | None = 
         try:
             torch.hub.download_url_to_file(weights.url, str(destination), hash_prefix=weights.sha256, progress=progress)
         except RuntimeError as error:  # raised by torch.hub for a hash mismatch
-            raise ChecksumError(f"download of weights {weights.name!r} from {weights.url} failed its check: {error}") from None
+            raise ChecksumError(
+                f"download of weights {weights.name!r} from {weights.url} failed its check: {error}"
+            ) from None
         except (urllib.error.URLError, OSError) as error:
             raise WeightsError(f"cannot download weights {weights.name!r} from {weights.url}: {error}") from None
     return destination
