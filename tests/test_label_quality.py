@@ -10,15 +10,14 @@ from zod_sam_dataset.quality import quality_summary, truth_confusion
 from zod_sam_dataset.sources.synthetic_zod import read_truth, write_synthetic_zod
 from zod_sam_dataset.sources.zod import ZodSource
 
-#: Day-fair frames of seed 0 (conditions cycle by frame number; 0, 5, 10 are day_fair).
-DAY_FAIR_FRAMES = (0, 5, 10)
+#: Conditions cycle by frame number, so five consecutive frames hold one frame of each condition.
+FRAMES = 5
 
 
 @pytest.fixture(scope="module")
-def day_tree(tmp_path_factory):
+def tree(tmp_path_factory):
     root = tmp_path_factory.mktemp("quality")
-    for number in DAY_FAIR_FRAMES:
-        write_synthetic_zod(root, frames=1, seed=0, first_frame_id=number, image_size=(1924, 1084), lidar_beams=4, lidar_azimuth_steps=32)
+    write_synthetic_zod(root, frames=FRAMES, seed=0, image_size=(1924, 1084), lidar_beams=4, lidar_azimuth_steps=32)
     return root
 
 
@@ -29,15 +28,15 @@ def _summary(root, backend):
     return matrices, quality_summary(matrices)
 
 
-def test_grabcut_beats_the_box_lower_bound_on_day_frames(day_tree):
-    box_matrices, box = _summary(day_tree, "box")
-    _, grabcut = _summary(day_tree, "grabcut")
-    assert set(box) == {"all", "day_fair"}
-    assert box["all"]["pixels"] == len(DAY_FAIR_FRAMES) * 1363 * 768
+def test_grabcut_beats_the_box_lower_bound_over_all_conditions(tree):
+    box_matrices, box = _summary(tree, "box")
+    _, grabcut = _summary(tree, "grabcut")
+    assert set(box) == {"all", "day_fair", "day_rain", "night_fair", "night_rain", "snow"}
+    assert box["all"]["pixels"] == FRAMES * 1363 * 768
     assert grabcut["all"]["miou"] >= box["all"]["miou"] + 5.0, (box["all"], grabcut["all"])
     # The box labels are a real lower bound, not a degenerate one.
     assert box["all"]["miou"] > 30.0
-    assert np.array_equal(box_matrices["all"], box_matrices["day_fair"])
+    assert np.array_equal(box_matrices["all"], sum(m for group, m in box_matrices.items() if group != "all"))
 
 
 def test_perfect_prediction_scores_100():

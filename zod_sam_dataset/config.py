@@ -85,6 +85,12 @@ class PredictorConfig(StrictModel):
     grabcut_roi_margin: float = Field(
         0.5, ge=0.0, description="GrabCut runs on the box grown by this fraction of its longer side per edge"
     )
+    grabcut_min_fill: float = Field(
+        0.45,
+        ge=0.0,
+        le=1.0,
+        description="a GrabCut mask covering less of its box than this is taken as failed: the box mask is used",
+    )
 
 
 class GeometryConfig(StrictModel):

@@ -6,7 +6,11 @@ every edge (clipped to the image). Pixels outside the box are definite backgroun
 leaves its box. OpenCV's random generator is seeded before every call, so results are deterministic.
 
 Score: the fraction of the box's pixels that GrabCut labels foreground (definite or probable);
-1.0 for boxes that fall back to the box mask.
+1.0 for boxes that are not segmented. A GrabCut mask that fills less than ``grabcut_min_fill`` of its
+box (default 0.45) is taken as a failure (typical of dark, low-contrast crops, where GrabCut keeps one
+bright part of the object) and the box mask is used instead; its score stays the low fill fraction,
+so users can tell those prompts apart. Measured on synthetic truth (benchmarks/bench_label_quality.py)
+this fallback lifts GrabCut from below the box bound at night to above it in every condition.
 """
 
 from __future__ import annotations
@@ -72,8 +76,9 @@ class GrabCutPredictor:
     def predict(self, image: np.ndarray, boxes: np.ndarray) -> MaskPrediction:
         """GrabCut masks for ``boxes``.
 
-        Boxes with a side under :data:`MIN_GRABCUT_SIDE` working pixels, and boxes that leave no
-        background in their region of interest (GrabCut needs both), get the box mask.
+        Boxes with a side under :data:`MIN_GRABCUT_SIDE` working pixels, boxes that leave no
+        background in their region of interest (GrabCut needs both), and GrabCut results filling less
+        than ``grabcut_min_fill`` of their box get the box mask.
 
         Args:
             image: (H, W, 3) uint8 RGB at full resolution.
@@ -95,7 +100,8 @@ class GrabCutPredictor:
         for index in np.flatnonzero(segmentable):
             box, roi = bounds[index], rois[index]
             foreground = grabcut_box(frame.image, box, roi, self.config.grabcut_iterations)
-            masks[index] = False
-            masks[index, roi[1] : roi[3], roi[0] : roi[2]] = foreground
             scores[index] = foreground.sum() / sides[index].prod()
+            if scores[index] >= self.config.grabcut_min_fill:
+                masks[index] = False
+                masks[index, roi[1] : roi[3], roi[0] : roi[2]] = foreground
         return MaskPrediction(masks=masks, scores=scores)
