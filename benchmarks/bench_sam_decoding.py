@@ -2,9 +2,11 @@
 
 On a synthetic 3848x2168 road-like picture (working resolution 1024x576) with N random ZOD-sized
 boxes: ``set_image`` once, then the per-box loop, then ``SamMaskPredictor.decode_boxes`` with each
-chunk size. Models have random weights (speed does not depend on them): ``tiny`` (the test fixture)
+chunk size. Models have random weights (speed does not depend on them): ``tiny`` (the test fixture),
+``decoder`` (the real SAM decoder behind a minimal encoder: real decoding times, cheap set_image)
 and the real ``vit_b`` / ``vit_l`` / ``vit_h`` architectures. Prints one JSON object; every batched
-run also reports how many mask pixels differ from the loop's (expected 0).
+run also reports how many mask pixels differ from the loop's and the largest |logit| among them
+(random weights give logits near 0, so a few pixels within float32 rounding of the threshold flip).
 
     python benchmarks/bench_sam_decoding.py --models tiny,vit_b --chunks 1,4,8,16,75
 """
@@ -21,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from segment_anything import sam_model_registry
+from segment_anything.modeling import ImageEncoderViT
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from sam_fixtures import build_tiny_sam  # noqa: E402  (the tiny SAM lives with the tests)
@@ -53,6 +56,22 @@ def zod_sized_boxes(rng: np.random.Generator, count: int) -> np.ndarray:
     return np.stack([x1, y1, x1 + w, y1 + h], axis=1)
 
 
+def build_decoder_sam() -> "torch.nn.Module":
+    """SAM's real prompt encoder and mask decoder (as in vit_b/l/h) behind a 1-block, 64-wide encoder.
+
+    Box decoding never touches the image encoder, so its decoding times are those of the real
+    models, while ``set_image`` is cheap enough to repeat the measurement on a busy machine.
+    """
+    sam = sam_model_registry["vit_b"]()
+    sam.image_encoder = ImageEncoderViT(
+        img_size=1024, patch_size=16, embed_dim=64, depth=1, num_heads=2, out_chans=256, use_rel_pos=True, window_size=14
+    )
+    return sam.eval()
+
+
+MODEL_BUILDERS = {"tiny": build_tiny_sam, "decoder": build_decoder_sam, **{name: sam_model_registry[name] for name in ("vit_b", "vit_l", "vit_h")}}
+
+
 def timed(function, repeats: int = 1):
     """(result of the last call, best wall-clock seconds over ``repeats`` calls)."""
     best = float("inf")
@@ -63,8 +82,24 @@ def timed(function, repeats: int = 1):
     return result, best
 
 
+def max_abs_logit(reference, boxes: np.ndarray, differing: np.ndarray) -> float | None:
+    """Largest |loop logit| over the pixels where batched and loop masks differ (None if none do).
+
+    Batched matmuls round differently from single-prompt ones, so pixels whose logit is within
+    float32 noise of the threshold may flip; this shows that they are exactly those.
+    """
+    boxes_with_differences = np.flatnonzero(differing.any(axis=(1, 2)))
+    if len(boxes_with_differences) == 0:
+        return None
+    largest = 0.0
+    for index in boxes_with_differences:
+        logits = reference.predict(box=boxes[index], multimask_output=False, return_logits=True)[0][0]
+        largest = max(largest, float(np.abs(logits[differing[index]]).max()))
+    return largest
+
+
 def bench_model(name: str, image: np.ndarray, boxes: np.ndarray, chunks: list[int], repeats: int) -> dict:
-    sam = build_tiny_sam() if name == "tiny" else sam_model_registry[name]()
+    sam = MODEL_BUILDERS[name]()
     predictor = SamMaskPredictor.from_model(sam, PredictorConfig(device="cpu"))
     frame = to_working_frame(image, boxes, predictor.config.working_long_side)
     _, set_image_s = timed(lambda: predictor.set_image(frame.image))
@@ -78,10 +113,12 @@ def bench_model(name: str, image: np.ndarray, boxes: np.ndarray, chunks: list[in
     for chunk in chunks:
         predictor.config = predictor.config.model_copy(update={"batch_size": chunk})
         prediction, seconds = timed(lambda: predictor.decode_boxes(frame.boxes, frame.size), repeats)
+        differing = prediction.masks != loop_masks
         result["batched"][str(chunk)] = {
             "seconds": round(seconds, 3),
             "speedup_vs_loop": round(loop_s / seconds, 2),
-            "mask_pixels_differing_from_loop": int((prediction.masks != loop_masks).sum()),
+            "mask_pixels_differing_from_loop": int(differing.sum()),
+            "max_abs_logit_where_differing": max_abs_logit(reference, frame.boxes, differing),
         }
     best = min(result["batched"], key=lambda key: result["batched"][key]["seconds"])
     result["fastest_chunk"] = int(best)
@@ -90,7 +127,7 @@ def bench_model(name: str, image: np.ndarray, boxes: np.ndarray, chunks: list[in
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--models", default="tiny,vit_b", help="comma-separated: tiny, vit_b, vit_l, vit_h")
+    parser.add_argument("--models", default="tiny,vit_b", help=f"comma-separated, of {', '.join(MODEL_BUILDERS)}")
     parser.add_argument("--boxes", type=int, default=75)
     parser.add_argument("--chunks", default="1,4,8,16,75", help="comma-separated predict_torch chunk sizes")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
