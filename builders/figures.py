@@ -10,6 +10,7 @@ import numpy as np
 from ..pipeline import FrameAnnotation
 from ..sources.frame import RawFrame
 from ..taxonomy import LABEL_COLOURS, label_id
+from .zod_sam import PNG_LEVEL_RGB, png_bytes
 
 _UNMAPPED_COLOUR = (255, 255, 255)
 _MASK_ALPHA = 0.55
@@ -53,8 +54,5 @@ def pipeline_figure(
 
 
 def encode_png(image: np.ndarray) -> bytes:
-    """PNG bytes of an (H, W, 3) uint8 RGB image (deterministic for equal pixels)."""
-    ok, data = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise ValueError("PNG encoding failed")
-    return data.tobytes()
+    """PNG bytes of an (H, W, 3) uint8 RGB figure."""
+    return png_bytes(image, PNG_LEVEL_RGB)

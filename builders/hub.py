@@ -25,7 +25,7 @@ from .. import __version__
 from ..splits import SPLITS, assign_splits
 from ..stats import format_table, table_one
 from .manifest import MANIFEST_FORMAT, MANIFEST_NAME, dump_json, hash_outputs, software_versions, thread_counts, write_atomic
-from .work import WORK_DIR, BuildError, BuildPlan, batch_stem, done_batches, read_batch_records
+from .work import WORK_DIR, BuildError, BuildPlan, batch_stem, done_batches, read_batch_records, read_batch_table
 from .zod_sam import CITATION, zod_sam_features
 
 ROWS_PER_SHARD = 128
@@ -78,7 +78,9 @@ class _ShardWriter:
         path = self.folder / _shard_name(self.split, self.index, self.count)
         tmp = path.with_name(f".{path.name}.tmp")
         self.paths.append(path)
-        self.writer = pq.ParquetWriter(tmp, self.schema, compression="zstd", compression_level=3)
+        self.writer = pq.ParquetWriter(
+            tmp, self.schema, compression="zstd", compression_level=1, use_dictionary=False, write_statistics=["frame_id"]
+        )
 
     def _close(self) -> None:
         if self.writer is not None:
@@ -131,7 +133,7 @@ def _write_config(out: Path, plan: BuildPlan, geometry: str, batches, splits: di
     folder.mkdir(parents=True, exist_ok=True)
     writers = {s: _ShardWriter(folder, s, counts[s], features.arrow_schema, ROWS_PER_SHARD) for s in SPLITS if counts[s]}
     for work, stem, _ in batches:
-        table = pq.read_table(work / "batches" / f"{stem}.{geometry}.parquet", schema=features.arrow_schema)
+        table = read_batch_table(work, stem, geometry)
         row_splits = [splits[f] for f in table.column("frame_id").to_pylist()]
         for split, writer in writers.items():
             mask = pa.array([s == split for s in row_splits])

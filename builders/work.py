@@ -3,7 +3,7 @@
 Layout under ``<OUT>/_work/``:
 
 - ``plan.json``: what is being built (config, frame ids, geometries, split mode, batch size).
-- ``batches/<first>_<last>.<geometry>.parquet``: the encoded examples of one batch of frames.
+- ``batches/<first>_<last>.<geometry>.arrow``: the encoded examples of one batch (Arrow IPC file).
 - ``batches/<first>_<last>.json``: the batch record (per frame: built or skipped and why, condition,
   classes, label pixel counts, sha256 of its input files). Written last: a batch is done iff its
   record exists, and every file is written to a temporary name and ``os.replace``-d, so a killed
@@ -25,7 +25,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from ..config import ZodBuildConfig, canonical_json, parse_config
 from ..predictors import make_predictor
@@ -129,6 +128,12 @@ def done_batches(work: Path) -> set[str]:
     return {p.name[: -len(".json")] for p in folder.glob("*.json")} if folder.is_dir() else set()
 
 
+def read_batch_table(work: Path, stem: str, geometry: str) -> pa.Table:
+    """The encoded examples of a committed batch for ``geometry``."""
+    with pa.OSFile(str(work / "batches" / f"{stem}.{geometry}.arrow"), "rb") as source:
+        return pa.ipc.open_file(source).read_all()
+
+
 def read_batch_records(work: Path, stem: str) -> list[dict]:
     """The per-frame records of a committed batch."""
     return json.loads((work / "batches" / f"{stem}.json").read_text(encoding="utf-8"))
@@ -192,8 +197,9 @@ class BatchWorker:
         schema = self.features.arrow_schema
         for geometry, geometry_rows in rows.items():
             buffer = io.BytesIO()
-            pq.write_table(pa.Table.from_pylist(geometry_rows, schema=schema), buffer, compression="none")
-            write_atomic(self.work / "batches" / f"{stem}.{geometry}.parquet", buffer.getvalue())
+            with pa.ipc.new_file(buffer, schema) as writer:
+                writer.write_table(pa.Table.from_pylist(geometry_rows, schema=schema))
+            write_atomic(self.work / "batches" / f"{stem}.{geometry}.arrow", buffer.getvalue())
         write_atomic(self.work / "batches" / f"{stem}.json", dump_json(records))
         return len(batch)
 

@@ -12,6 +12,7 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import datasets
 import numpy as np
 
@@ -185,9 +186,28 @@ def class_ids_present(example: Mapping[str, Any]) -> list[int]:
     return sorted({int(p["label"]) for p in example["prompts"]})
 
 
+#: Image-valued columns and the PNG compression level (OpenCV, 0-9) each kind is written with.
+IMAGE_COLUMNS: tuple[str, ...] = ("image", "sam_label", "camera_label", "lidar_label", "lidar_image")
+PNG_LEVEL_RGB = 3  # camera and LiDAR images: ~4x faster than level 6 for ~5 % more bytes
+PNG_LEVEL_LABEL = 6  # label maps: tiny either way, level 6 makes them ~3x smaller
+
+
+def png_bytes(array: np.ndarray, level: int) -> bytes:
+    """PNG bytes of an (H, W) uint8 map or an (H, W, 3) uint8 RGB image (deterministic for equal pixels)."""
+    pixels = cv2.cvtColor(array, cv2.COLOR_RGB2BGR) if array.ndim == 3 else array
+    ok, data = cv2.imencode(".png", pixels, [cv2.IMWRITE_PNG_COMPRESSION, level])
+    if not ok:
+        raise ValueError(f"PNG encoding failed for an array of shape {array.shape}")
+    return data.tobytes()
+
+
 def encode_example(features: datasets.Features, example: Mapping[str, Any]) -> dict[str, Any]:
-    """An example in the Arrow-ready form of ``features`` (images as PNG bytes)."""
+    """An example in the Arrow-ready form of ``features``: images as PNG bytes (OpenCV, see PNG_LEVEL_*)."""
     row = dict(example)
+    for column in IMAGE_COLUMNS:
+        if row[column] is not None:
+            level = PNG_LEVEL_RGB if row[column].ndim == 3 else PNG_LEVEL_LABEL
+            row[column] = {"bytes": png_bytes(row[column], level), "path": None}
     if row.get("lidar_points") is not None:
         row["lidar_points"] = np.ascontiguousarray(row["lidar_points"], dtype=np.float32)
     return features.encode_example(row)
