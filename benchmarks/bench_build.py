@@ -113,7 +113,7 @@ def main() -> None:
         for n, result in builds.items():
             result["frames_per_s"] = round(args.frames / result["seconds"], 3)
         speedup = builds[1]["seconds"] / builds[2]["seconds"]
-        identical = _same_files(scratch / "out1", scratch / "out2")
+        differing = _differing_files(scratch / "out1", scratch / "out2")
         result = {
             "frames": args.frames,
             "image_size": [width, height],
@@ -121,17 +121,20 @@ def main() -> None:
             "cpu_count": os.cpu_count(),
             "build": {f"num_proc_{n}": r for n, r in builds.items()},
             "speedup_2_over_1": round(speedup, 2),
-            "outputs_identical": identical,
+            "differing_files_1_vs_2": differing,
             "reading_frames_384_train": reading(scratch / "out1", scratch / "cache"),
         }
     print(json.dumps(result, indent=2))
 
 
-def _same_files(a: Path, b: Path) -> bool:
+def _differing_files(a: Path, b: Path) -> list[str]:
+    """Relative paths whose bytes differ (or exist on one side only) between two build folders."""
+
     def listing(folder: Path) -> dict[str, bytes]:
         return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
-    return listing(a) == listing(b)
+    left, right = listing(a), listing(b)
+    return sorted(p for p in set(left) | set(right) if left.get(p) != right.get(p))
 
 
 if __name__ == "__main__":
