@@ -21,16 +21,18 @@ from ..config import PredictorConfig
 from .base import MaskPrediction, empty_prediction, to_working_frame
 from .checkpoints import SAM_BUILDERS, CheckpointNotFoundError, load_sam
 
-#: Boxes per ``predict_torch`` call that measured fastest on a CPU (benchmarks/bench_sam_decoding.py).
-CPU_BATCH_SIZE = 8
+#: Boxes per ``predict_torch`` call that measured fastest on a CPU (benchmarks/bench_sam_decoding.py:
+#: 75 boxes, chunks of 4 about 1.3x faster than the per-box loop; one call with all 75 about 2x slower).
+CPU_BATCH_SIZE = 4
 _AUTOCAST_DTYPES = {"fp16": torch.float16, "bf16": torch.bfloat16}
 
 
 def recommended_batch_size(device: str | torch.device) -> int:
     """Boxes per ``predict_torch`` call for ``device``.
 
-    CPU decoding is limited by memory traffic of the upscaled logits, so small chunks win there
-    (:data:`CPU_BATCH_SIZE`); on accelerators the config default (64, SPEC section 4) is used.
+    On a CPU the mask decoder's cost grows with the chunk and batching only saves per-call
+    overhead, so small chunks win (:data:`CPU_BATCH_SIZE`); on accelerators the config default
+    (64, SPEC section 4) is used.
     """
     if torch.device(device).type == "cpu":
         return CPU_BATCH_SIZE
