@@ -64,12 +64,17 @@ def build_decoder_sam() -> "torch.nn.Module":
     """
     sam = sam_model_registry["vit_b"]()
     sam.image_encoder = ImageEncoderViT(
-        img_size=1024, patch_size=16, embed_dim=64, depth=1, num_heads=2, out_chans=256, use_rel_pos=True, window_size=14
+        img_size=1024, patch_size=16, embed_dim=64, depth=1, num_heads=2, out_chans=256,
+        use_rel_pos=True, window_size=14,
     )
     return sam.eval()
 
 
-MODEL_BUILDERS = {"tiny": build_tiny_sam, "decoder": build_decoder_sam, **{name: sam_model_registry[name] for name in ("vit_b", "vit_l", "vit_h")}}
+MODEL_BUILDERS = {
+    "tiny": build_tiny_sam,
+    "decoder": build_decoder_sam,
+    **{name: sam_model_registry[name] for name in ("vit_b", "vit_l", "vit_h")},
+}
 
 
 def timed(function, repeats: int = 1):

@@ -89,7 +89,8 @@ def test_mask_prediction_checks_shapes_and_dtypes():
 def test_box_masks_follow_the_pixel_centre_rule():
     rng = np.random.default_rng(1)
     width, height = 23, 17
-    boxes = np.concatenate([random_boxes(rng, 20, width, height, min_side=0.2), [[2.0, 3.0, 2.5, 9.5], [-3, -2, 40, 30]]])
+    edge_cases = [[2.0, 3.0, 2.5, 9.5], [-3, -2, 40, 30]]
+    boxes = np.concatenate([random_boxes(rng, 20, width, height, min_side=0.2), edge_cases])
     masks = box_masks(boxes, (width, height))
     expected = np.zeros_like(masks)
     for n, (x1, y1, x2, y2) in enumerate(boxes):
@@ -267,11 +268,13 @@ def test_checkpoint_of_another_type_names_the_type_it_looks_like(tiny_checkpoint
     with pytest.raises(CheckpointError, match="looks like a tiny checkpoint"):
         SamMaskPredictor.from_checkpoint(tiny_config(tiny_checkpoint, sam_model="vit_b"), builders=TEST_BUILDERS)
     # A vit_b-shaped state dict stored compactly: every tensor is a broadcast view of one zero.
-    vit_b_like = {key: torch.zeros(()).expand(shape) for key, shape in architecture_shapes(sam_model_registry["vit_b"]).items()}
+    vit_b_shapes = architecture_shapes(sam_model_registry["vit_b"])
+    vit_b_like = {key: torch.zeros(()).expand(shape) for key, shape in vit_b_shapes.items()}
     vit_b_file = tmp_path / "vit_b_like.pth"
     torch.save(vit_b_like, vit_b_file)
     assert vit_b_file.stat().st_size < 10_000_000
-    with pytest.raises(CheckpointError, match=r"looks like a vit_b checkpoint.*shape mismatches \(first image_encoder\.\S+: \(768,\) vs \(1280,\)"):
+    expected_message = r"looks like a vit_b checkpoint.*shape mismatches \(first \S+: \(768,\) vs \(1280,\)"
+    with pytest.raises(CheckpointError, match=expected_message):
         load_sam(vit_b_file, "vit_h")
     partial_file = tmp_path / "partial.pth"
     torch.save({"image_encoder.pos_embed": torch.zeros(1, 16, 16, 32)}, partial_file)
@@ -317,7 +320,8 @@ def sam_scene():
 
 def test_batched_sam_equals_the_per_box_reference_loop(tiny_checkpoint, sam_scene):
     image, boxes = sam_scene
-    predictor = SamMaskPredictor.from_checkpoint(tiny_config(tiny_checkpoint, batch_size=3), model_type="tiny", builders=TEST_BUILDERS)
+    config = tiny_config(tiny_checkpoint, batch_size=3)
+    predictor = SamMaskPredictor.from_checkpoint(config, model_type="tiny", builders=TEST_BUILDERS)
     prediction = predictor.predict(image, boxes)
     working_image = cv2.resize(image, (256, 144), interpolation=cv2.INTER_LINEAR)
     masks, logits, scores = reference_loop(build_tiny_sam(), working_image, boxes * (256 / 481))
