@@ -126,8 +126,12 @@ class _ShardWriter:
         return self.paths
 
 
-def _write_config(out: Path, plan: BuildPlan, geometry: str, batches, splits: dict[str, str], counts: dict[str, int]):
-    """Write ``data/<geometry>/`` shards; returns {split: num_bytes} and the shard paths."""
+def _write_config(out: Path, geometry: str, batches, splits: dict[str, str], counts: dict[str, int]):
+    """Write ``data/<geometry>/`` shards from the committed ``batches`` (streamed one batch at a time).
+
+    Returns ({split: uncompressed bytes}, shard paths); ``splits`` maps frame id -> split, ``counts``
+    split -> number of rows.
+    """
     features = zod_sam_features()
     folder = out / "data" / geometry
     folder.mkdir(parents=True, exist_ok=True)
@@ -136,9 +140,8 @@ def _write_config(out: Path, plan: BuildPlan, geometry: str, batches, splits: di
         table = read_batch_table(work, stem, geometry)
         row_splits = [splits[f] for f in table.column("frame_id").to_pylist()]
         for split, writer in writers.items():
-            mask = pa.array([s == split for s in row_splits])
             if table.num_rows:
-                writer.write(table.filter(mask))
+                writer.write(table.filter(pa.array([s == split for s in row_splits])))
     paths = []
     for writer in writers.values():
         paths += writer.finish()
@@ -246,7 +249,7 @@ def assemble(out: str | Path, plan: BuildPlan, work_dirs: Sequence[Path], input_
         shutil.rmtree(out / name, ignore_errors=True)
     nbytes, sizes, outputs = {}, {}, []
     for geometry in plan.geometries:
-        nbytes[geometry], paths = _write_config(out, plan, geometry, batches, splits, counts)
+        nbytes[geometry], paths = _write_config(out, geometry, batches, splits, counts)
         sizes[geometry] = sum(p.stat().st_size for p in paths)
         outputs += [p.relative_to(out).as_posix() for p in paths]
     figures = []

@@ -7,7 +7,6 @@ stderr, never a traceback. ``verify`` exits 1 when the folder does not match its
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
