@@ -25,6 +25,7 @@ from zod_sam_dataset.builders.zod_sam import ZodSam
 from zod_sam_dataset.pipeline import process_frame
 from zod_sam_dataset.predictors import make_predictor
 from zod_sam_dataset.sources.zod import ZodSource
+from zod_sam_dataset.taxonomy import LABEL_NAMES
 
 
 def _files(folder: Path) -> dict[str, bytes]:
@@ -92,7 +93,8 @@ _CLEAN_LOAD = textwrap.dedent(
             "splits": {s: ds[s].num_rows for s in ds},
             "ids": {s: list(ds[s]["frame_id"]) for s in ds},
             "image": list(row["image"].size), "mode": row["sam_label"].mode,
-            "label_names": train.features["prompts"][0]["label"].names if hasattr(train.features["prompts"], "__getitem__") else None,
+            "label_names": train.features["prompts"].feature["label"].names,
+            "prompt_labels": [p["label"] for p in row["prompts"]],
             "points_cols": len(row["lidar_points"][0]) if row["lidar_points"] else 0,
         }
     print(json.dumps(result))
@@ -112,6 +114,8 @@ def test_load_dataset_works_without_our_package(built_zod_sam, tmp_path):
         assert result[name]["image"] == size and result[name]["mode"] == "L"
         assert all(ids == sorted(ids) for ids in result[name]["ids"].values())
         assert result[name]["points_cols"] == 5
+        assert result[name]["label_names"] == list(LABEL_NAMES)
+        assert result[name]["prompt_labels"] and set(result[name]["prompt_labels"]) <= {2, 3, 4, 5}
 
 
 def test_examples_equal_the_pipeline_output(small_build_config, built_zod_sam, small_zod_tree):
