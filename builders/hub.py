@@ -25,7 +25,7 @@ from .. import __version__
 from ..splits import SPLITS, assign_splits
 from ..stats import format_table, table_one
 from .manifest import MANIFEST_FORMAT, MANIFEST_NAME, dump_json, hash_outputs, software_versions, thread_counts, write_atomic
-from .work import WORK_DIR, BuildError, BuildPlan, batch_stem, done_batches, read_batch_records, read_batch_table
+from .work import BuildError, BuildPlan, batch_stem, done_batches, read_batch_records, read_batch_table
 from .zod_sam import CITATION, zod_sam_features
 
 ROWS_PER_SHARD = 128
@@ -293,10 +293,6 @@ def assemble(out: str | Path, plan: BuildPlan, work_dirs: Sequence[Path], input_
     }
     write_atomic(out / MANIFEST_NAME, dump_json(manifest))
     return report
-
-
-def work_dir(out: str | Path) -> Path:
-    return Path(out) / WORK_DIR
 
 
 def measure_table_one(out: str | Path, geometry: str = "frames-384") -> dict[str, dict]:
