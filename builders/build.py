@@ -20,7 +20,8 @@ from ..pipeline import GEOMETRIES
 from ..splits import curated_frame_ids
 from ..sources.zod import ZodSource
 from .hub import MANIFEST_NAME, OUTPUT_NAMES, assemble
-from .manifest import sha256_file, write_atomic
+from ..hashing import sha256_file
+from .manifest import write_atomic
 from .work import PLAN_NAME, WORK_DIR, BuildError, BuildPlan, make_plan, run_batches
 
 EMBEDDED_FRAMES = 8

@@ -6,13 +6,14 @@ config are byte-identical. ``verify`` re-hashes a built folder (and optionally t
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import tempfile
 from collections.abc import Mapping
 from importlib import metadata
 from pathlib import Path
+
+from ..hashing import sha256_file
 
 MANIFEST_NAME = "manifest.json"
 MANIFEST_FORMAT = "zod-sam-manifest/1"
@@ -28,16 +29,6 @@ _DISTRIBUTIONS = {
     "pillow": "pillow",
     "pyarrow": "pyarrow",
 }
-_CHUNK = 1 << 20
-
-
-def sha256_file(path: str | Path) -> str:
-    """sha256 hex digest of a file, read in 1 MiB chunks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(_CHUNK), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _version(distribution: str) -> str | None:

@@ -31,7 +31,8 @@ from ..predictors import make_predictor
 from ..sources.zod import ZodSource
 from ..stats import label_pixel_counts
 from .figures import encode_png, pipeline_figure
-from .manifest import dump_json, sha256_file, write_atomic
+from ..hashing import sha256_file
+from .manifest import dump_json, write_atomic
 from .zod_sam import build_fingerprint, class_ids_present, encode_example, generate_frames, zod_sam_features
 
 WORK_DIR = "_work"
@@ -210,10 +211,12 @@ _WORKER: BatchWorker | None = None
 def _init_worker(plan: BuildPlan, zod_root: str, work: str, threads: int) -> None:
     global _WORKER
     import cv2
-    import torch
 
-    torch.set_num_threads(threads)
     cv2.setNumThreads(threads)
+    if plan.build_config.predictor.backend == "sam":  # only SAM needs torch: box/GrabCut workers never import it
+        import torch
+
+        torch.set_num_threads(threads)
     _WORKER = BatchWorker(plan, zod_root, work)
 
 

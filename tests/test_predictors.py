@@ -25,7 +25,8 @@ from zod_sam_dataset.predictors import (
     to_working_frame,
 )
 from zod_sam_dataset.predictors.base import box_pixel_bounds
-from zod_sam_dataset.predictors.checkpoints import architecture_shapes, file_sha256
+from zod_sam_dataset.hashing import sha256_file
+from zod_sam_dataset.predictors.checkpoints import architecture_shapes
 from zod_sam_dataset.predictors.sam import CPU_BATCH_SIZE
 
 ZOD_SIZE = (3848, 2168)
@@ -213,7 +214,7 @@ def tiny_config(checkpoint=None, **fields) -> PredictorConfig:
 
 
 def test_checkpoint_loads_through_the_real_path(tiny_checkpoint, tiny_sam):
-    digest = file_sha256(tiny_checkpoint)
+    digest = sha256_file(tiny_checkpoint)
     loaded = load_sam(tiny_checkpoint, "tiny", sha256=digest.upper(), builders=TEST_BUILDERS)
     expected = tiny_sam.state_dict()
     for key, value in loaded.state_dict().items():

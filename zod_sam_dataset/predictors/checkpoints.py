@@ -9,7 +9,6 @@ with a message naming the type it looks like.
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -17,12 +16,13 @@ import torch
 from segment_anything import sam_model_registry
 from segment_anything.modeling import Sam
 
+from ..hashing import sha256_file
+
 #: Builders of randomly initialised SAM models by type name (``builder() -> Sam``).
 SAM_BUILDERS: Mapping[str, Callable[[], Sam]] = {
     name: sam_model_registry[name] for name in ("vit_h", "vit_l", "vit_b")
 }
 
-_HASH_CHUNK_BYTES = 1 << 20
 
 
 class CheckpointError(ValueError):
@@ -31,15 +31,6 @@ class CheckpointError(ValueError):
 
 class CheckpointNotFoundError(CheckpointError, FileNotFoundError):
     """No checkpoint file was given, or the file does not exist."""
-
-
-def file_sha256(path: str | Path) -> str:
-    """Hex sha256 digest of a file, read in chunks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for chunk in iter(lambda: handle.read(_HASH_CHUNK_BYTES), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def read_state_dict(path: str | Path, sha256: str | None = None) -> dict[str, torch.Tensor]:
@@ -58,7 +49,7 @@ def read_state_dict(path: str | Path, sha256: str | None = None) -> dict[str, to
     if not path.is_file():
         raise CheckpointNotFoundError(f"SAM checkpoint {path} does not exist")
     if sha256 is not None:
-        actual = file_sha256(path)
+        actual = sha256_file(path)
         if actual.lower() != sha256.strip().lower():
             raise CheckpointError(f"SAM checkpoint {path} has sha256 {actual}, expected {sha256}")
     try:
