@@ -286,7 +286,7 @@ def assemble(out: str | Path, plan: BuildPlan, work_dirs: Sequence[Path], input_
         "synthetic": plan.synthetic,
         "frames": {"planned": len(plan.frame_ids), "built": len(built), "skipped": len(skipped)},
         "versions": software_versions(),
-        "threads": thread_counts(),
+        "threads": thread_counts(uses_torch=config.predictor.backend == "sam"),
         "inputs": dict(sorted(inputs.items())),
         "weights": dict(sorted(plan.weights.items())),
         "outputs": hash_outputs(out, outputs),

@@ -48,12 +48,20 @@ def software_versions() -> dict[str, str | None]:
     return versions
 
 
-def thread_counts() -> dict[str, int]:
-    """Intra-op thread counts of torch and OpenCV in this process."""
-    import cv2
-    import torch
+def thread_counts(*, uses_torch: bool) -> dict[str, int]:
+    """CPU count and the intra-op thread counts of OpenCV (and torch, when the build uses it) in this process.
 
-    return {"torch": int(torch.get_num_threads()), "opencv": int(cv2.getNumThreads())}
+    Outputs do not depend on these (tested); they are recorded to describe the build. torch is only
+    imported, and counted, for builds that run it (the SAM predictor): importing it costs seconds.
+    """
+    import cv2
+
+    counts = {"cpu_count": int(os.cpu_count() or 1), "opencv": int(cv2.getNumThreads())}
+    if uses_torch:
+        import torch
+
+        counts["torch"] = int(torch.get_num_threads())
+    return counts
 
 
 def dump_json(data: object) -> bytes:
