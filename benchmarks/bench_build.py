@@ -96,6 +96,44 @@ def reading(out: Path, cache: Path) -> dict:
     }
 
 
+def _png_encodes(count: int) -> float:
+    """Seconds for ``count`` PNG encodes of a 1363x768 image on one OpenCV thread (the builds' commonest op)."""
+    cv2.setNumThreads(1)
+    image = np.random.default_rng(0).integers(0, 60, (768, 1363, 3), dtype=np.uint8)
+    start = time.perf_counter()
+    for _ in range(count):
+        cv2.imencode(".png", image)
+    return time.perf_counter() - start
+
+
+def machine_ceiling(count: int = 20) -> dict:
+    """How far this machine scales a build-like op (PNG encoding) and pure Python at 2 processes (best of 3).
+
+    The reference for ``speedup_2_over_1``: what the build loses below these ratios is its own serial
+    work (start-up, assembly) and imbalance, not the machine.
+    """
+    import multiprocessing
+
+    def ratio(work, arguments):
+        context = multiprocessing.get_context("fork")
+        with context.Pool(1) as pool:
+            serial = min(sum(pool.map(work, arguments)) for _ in range(3))
+        with context.Pool(2) as pool:
+            parallel = min(max(pool.map(work, arguments)) for _ in range(3))
+        return round(serial / parallel, 2)
+
+    return {"png_encode_speedup_2_procs": ratio(_png_encodes, [count, count]), "python_loop_speedup_2_procs": ratio(_python_loop, [3_000_000] * 2)}
+
+
+def _python_loop(count: int) -> float:
+    """Seconds of a pure-Python arithmetic loop (scales with cores alone)."""
+    start = time.perf_counter()
+    total = 0
+    for value in range(count):
+        total += value * value
+    return time.perf_counter() - start
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=50)
@@ -121,6 +159,7 @@ def main() -> None:
             "cpu_count": os.cpu_count(),
             "build": {f"num_proc_{n}": r for n, r in builds.items()},
             "speedup_2_over_1": round(speedup, 2),
+            "machine_ceiling": machine_ceiling(),
             "differing_files_1_vs_2": differing,
             "reading_frames_384_train": reading(scratch / "out1", scratch / "cache"),
         }
