@@ -26,7 +26,7 @@ def test_defaults_are_the_spec_numbers():
     assert prompts.min_size == {"vehicle": 30.0, "sign": 15.0, "cyclist": 15.0, "pedestrian": 15.0}
     assert (prompts.max_size_fraction, prompts.max_aspect, prompts.dedup_iou, prompts.top_k) == (0.4, 8.0, 0.3, 75)
     predictor = PredictorConfig()
-    assert (predictor.backend, predictor.sam_model, predictor.working_long_side, predictor.batch_size) == ("sam", "vit_h", 1024, 64)
+    assert (predictor.backend, predictor.sam_model, predictor.working_long_side, predictor.batch_size) == ("sam", "vit_h", 1024, None)
     assert FusionConfig().priority == ("pedestrian", "cyclist", "sign", "vehicle")
     assert CameraLabelConfig().small_component_action == "keep"
     lidar = LidarConfig()

@@ -372,6 +372,21 @@ def test_sam_at_zod_resolution_matches_the_reference_and_ignores_autocast_on_cpu
     np.testing.assert_allclose(prediction.scores, scores, rtol=0, atol=1e-5)
 
 
+def test_unset_batch_size_decodes_in_chunks_recommended_for_the_device(tiny_sam, sam_scene):
+    image, boxes = sam_scene  # 7 boxes
+    predictor = SamMaskPredictor.from_model(tiny_sam, tiny_config())
+    chunks = []
+    decode = predictor.sam_predictor.predict_torch
+
+    def counting(*args, **kwargs):
+        chunks.append(len(kwargs["boxes"]))
+        return decode(*args, **kwargs)
+
+    predictor.sam_predictor.predict_torch = counting
+    predictor.predict(image, boxes)
+    assert chunks == [CPU_BATCH_SIZE, len(boxes) - CPU_BATCH_SIZE]
+
+
 def test_recommended_batch_size():
     assert recommended_batch_size("cpu") == CPU_BATCH_SIZE
-    assert recommended_batch_size("cuda:0") == PredictorConfig().batch_size == 64
+    assert recommended_batch_size("cuda:0") == 64 and PredictorConfig().batch_size is None

@@ -77,7 +77,9 @@ class PredictorConfig(StrictModel):
     sam_checkpoint: str | None = Field(None, description="path to the SAM checkpoint (.pth)")
     sam_checkpoint_sha256: str | None = Field(None, description="expected sha256 of the checkpoint, if known")
     working_long_side: int = Field(1024, ge=16, description="long side of the working resolution")
-    batch_size: int = Field(64, ge=1, description="boxes per predict_torch call")
+    batch_size: int | None = Field(
+        None, ge=1, description="boxes per predict_torch call; None: 4 on CPU, 64 (SPEC) on accelerators"
+    )
     mask_threshold: float = 0.0
     device: str = "cpu"
     autocast: Literal["none", "fp16", "bf16"] = Field("none", description="mixed precision, CUDA only")

@@ -24,6 +24,8 @@ from .checkpoints import SAM_BUILDERS, CheckpointNotFoundError, load_sam
 #: Boxes per ``predict_torch`` call that measured fastest on a CPU (benchmarks/bench_sam_decoding.py:
 #: 75 boxes, chunks of 4 about 1.3x faster than the per-box loop; one call with all 75 about 2x slower).
 CPU_BATCH_SIZE = 4
+#: Boxes per call on accelerators (SPEC section 4; not yet measured here).
+ACCELERATOR_BATCH_SIZE = 64
 _AUTOCAST_DTYPES = {"fp16": torch.float16, "bf16": torch.bfloat16}
 
 
@@ -31,12 +33,12 @@ def recommended_batch_size(device: str | torch.device) -> int:
     """Boxes per ``predict_torch`` call for ``device``.
 
     On a CPU the mask decoder's cost grows with the chunk and batching only saves per-call
-    overhead, so small chunks win (:data:`CPU_BATCH_SIZE`); on accelerators the config default
-    (64, SPEC section 4) is used.
+    overhead, so small chunks win (:data:`CPU_BATCH_SIZE`); on accelerators the SPEC's 64
+    (:data:`ACCELERATOR_BATCH_SIZE`). Used when ``PredictorConfig.batch_size`` is None (the default).
     """
     if torch.device(device).type == "cpu":
         return CPU_BATCH_SIZE
-    return PredictorConfig.model_fields["batch_size"].default
+    return ACCELERATOR_BATCH_SIZE
 
 
 class SamMaskPredictor:
@@ -122,7 +124,7 @@ class SamMaskPredictor:
             (N, h, w) bool masks (logits > ``mask_threshold``) and (N,) float32 predicted IoU scores.
         """
         prompts = self.prompt_boxes(boxes, size)
-        batch_size = self.config.batch_size
+        batch_size = self.config.batch_size or recommended_batch_size(self.config.device)
         masks, scores = [], []
         with self._autocast():
             for start in range(0, len(prompts), batch_size):
