@@ -43,7 +43,8 @@ LABEL_COLOURS: np.ndarray = np.array(
     dtype=np.uint8,
 )
 
-#: ZOD annotation class -> ZOD-SAM label name. Classes absent from the map are not prompted.
+#: ZOD annotation class -> ZOD-SAM label name. Classes absent from the map (Animal, TrafficBeacon,
+#: DynamicBarrier, and "Inconclusive", which the devkit names "Unclear") are not prompted.
 ZOD_CLASS_MAP: dict[str, str] = {
     "Vehicle": "vehicle",
     "TrafficSign": "sign",
@@ -53,9 +54,6 @@ ZOD_CLASS_MAP: dict[str, str] = {
     "VulnerableVehicle": "cyclist",
     "Pedestrian": "pedestrian",
 }
-
-#: ZOD classes the devkit knows that are never prompted by default.
-ZOD_UNPROMPTED_CLASSES: tuple[str, ...] = ("Animal", "TrafficBeacon", "DynamicBarrier", "Inconclusive")
 
 #: Fusion priority, highest first (equal to "highest id wins").
 DEFAULT_PRIORITY: tuple[str, ...] = ("pedestrian", "cyclist", "sign", "vehicle")
