@@ -106,7 +106,7 @@ def _png_encodes(count: int) -> float:
     return time.perf_counter() - start
 
 
-def machine_ceiling(count: int = 20) -> dict:
+def machine_ceiling(count: int = 40) -> dict:
     """How far this machine scales a build-like op (PNG encoding) and pure Python at 2 processes (best of 3).
 
     The reference for ``speedup_2_over_1``: what the build loses below these ratios is its own serial
@@ -115,7 +115,7 @@ def machine_ceiling(count: int = 20) -> dict:
     import multiprocessing
 
     def ratio(work, arguments):
-        context = multiprocessing.get_context("fork")
+        context = multiprocessing.get_context("spawn")  # fork after torch/datasets threads can deadlock
         with context.Pool(1) as pool:
             serial = min(sum(pool.map(work, arguments)) for _ in range(3))
         with context.Pool(2) as pool:
@@ -141,6 +141,7 @@ def main() -> None:
     parser.add_argument("--work", help="scratch folder (default: a temporary one)")
     args = parser.parse_args()
     width, height = (int(v) for v in args.image_size.lower().split("x"))
+    ceiling = machine_ceiling()
     from zod_sam_dataset.sources.synthetic_zod import write_synthetic_zod
 
     with tempfile.TemporaryDirectory(dir=args.work) as scratch:
@@ -159,7 +160,7 @@ def main() -> None:
             "cpu_count": os.cpu_count(),
             "build": {f"num_proc_{n}": r for n, r in builds.items()},
             "speedup_2_over_1": round(speedup, 2),
-            "machine_ceiling": machine_ceiling(),
+            "machine_ceiling": ceiling,
             "differing_files_1_vs_2": differing,
             "reading_frames_384_train": reading(scratch / "out1", scratch / "cache"),
         }
