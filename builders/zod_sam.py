@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import __version__
 from ..config import ZodBuildConfig, canonical_json
-from ..pipeline import GEOMETRIES, FrameAnnotation, annotate_frame, render_example
+from ..pipeline import GEOMETRIES, FrameAnnotation, annotate_frame, render_examples
 from ..predictors import MaskPredictor
 from ..sources.frame import FrameError, RawFrame
 from ..taxonomy import LABEL_NAMES
@@ -112,7 +112,7 @@ def generate_frames(
         try:
             frame = read_frame(frame_id)
             annotation = annotate_frame(frame, config, predictor)
-            examples = {g: render_example(frame, annotation, config, g) for g in geometries}
+            examples = render_examples(frame, annotation, config, geometries)
         except FrameError as error:
             yield FrameOutcome(frame_id, None, error, frame)
             continue

@@ -1,17 +1,20 @@
 """One raw ZOD frame -> one dataset example (the per-frame flow of ARCHITECTURE.md).
 
 ``annotate_frame`` does the geometry-independent work (prompt selection, masks, priority fusion at working
-resolution); ``render_example`` turns it into the columns of one output geometry:
+resolution); ``render_examples`` turns it into the columns of the output geometries:
 
 - ``frames-768``: short side 768, aspect kept (the released geometry). Labels nearest from the fused map,
   image INTER_LINEAR from the full-resolution original, camera labels and LiDAR products on this grid.
 - ``frames-384``: the ``frames-768`` example squashed to 384x384, as the paper's training and statistics
   consumed the released data: label maps and the LiDAR image nearest, the image INTER_AREA from the
-  full-resolution original, LiDAR point coordinates rescaled.
+  ``frames-768`` image, LiDAR point coordinates rescaled.
+
+The ``frames-768`` example is rendered once per frame, whichever geometries are asked for.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -95,7 +98,7 @@ def _squash(example: dict[str, Any], frame: RawFrame, config: ZodBuildConfig) ->
     """The ``frames-384`` form of a ``frames-768`` example (see the module docstring)."""
     size = output_sizes(frame.image_size, config.geometry).square
     squashed = dict(example)
-    squashed["image"] = resize_image(frame.image, size, area_when_shrinking=True)
+    squashed["image"] = resize_image(example["image"], size, area_when_shrinking=True)
     for key in ("sam_label", "camera_label", "lidar_label", "lidar_image"):
         if example[key] is not None:
             squashed[key] = resize_label(example[key], size)
@@ -109,22 +112,24 @@ def _squash(example: dict[str, Any], frame: RawFrame, config: ZodBuildConfig) ->
     return squashed
 
 
-def render_example(frame: RawFrame, annotation: FrameAnnotation, config: ZodBuildConfig, geometry: str) -> dict[str, Any]:
-    """The dataset columns (ARCHITECTURE.md) of ``frame`` in ``geometry`` ("frames-768" or "frames-384").
+def render_examples(
+    frame: RawFrame, annotation: FrameAnnotation, config: ZodBuildConfig, geometries: Sequence[str] = GEOMETRIES
+) -> dict[str, dict[str, Any]]:
+    """The dataset columns (ARCHITECTURE.md) of ``frame`` in each of ``geometries``, geometry -> example.
 
-    Returns a dict: ``frame_id``, ``condition``, ``time_of_day``, ``scraped_weather`` (str); ``image``
-    (H, W, 3) uint8 RGB; ``sam_label``, ``camera_label`` (H, W) uint8; ``lidar_label`` (H, W) uint8,
-    ``lidar_image`` (H, W, 3) uint8 X,Y,Z and ``lidar_points`` (K, 5) float32 [u, v, x, y, z] or None
-    when the frame has no LiDAR; ``prompts`` a list of {"box", "label", "score"}.
+    An example is a dict: ``frame_id``, ``condition``, ``time_of_day``, ``scraped_weather`` (str);
+    ``image`` (H, W, 3) uint8 RGB; ``sam_label``, ``camera_label`` (H, W) uint8; ``lidar_label`` (H, W)
+    uint8, ``lidar_image`` (H, W, 3) uint8 X,Y,Z and ``lidar_points`` (K, 5) float32 [u, v, x, y, z] or
+    None when the frame has no LiDAR; ``prompts`` a list of {"box", "label", "score"}.
+    Raises ValueError for an unknown geometry, FrameError for LiDAR the config rejects.
     """
-    if geometry not in GEOMETRIES:
-        raise ValueError(f"unknown geometry {geometry!r}; known: {', '.join(GEOMETRIES)}")
-    example = _render_768(frame, annotation, config)
-    if geometry == "frames-384":
-        example = _squash(example, frame, config)
-    return example
+    unknown = [g for g in geometries if g not in GEOMETRIES]
+    if unknown:
+        raise ValueError(f"unknown geometry {unknown[0]!r}; known: {', '.join(GEOMETRIES)}")
+    full = _render_768(frame, annotation, config)
+    return {g: full if g == "frames-768" else _squash(full, frame, config) for g in geometries}
 
 
 def process_frame(frame: RawFrame, config: ZodBuildConfig, predictor: MaskPredictor, geometry: str) -> dict[str, Any]:
-    """``render_example(annotate_frame(...))``: one raw frame to one example of ``geometry``."""
-    return render_example(frame, annotate_frame(frame, config, predictor), config, geometry)
+    """One raw frame to its example in ``geometry`` (annotation and rendering, see :func:`render_examples`)."""
+    return render_examples(frame, annotate_frame(frame, config, predictor), config, (geometry,))[geometry]
