@@ -22,7 +22,8 @@ from ..sources.zod import ZodSource
 from .hub import MANIFEST_NAME, OUTPUT_NAMES, assemble
 from ..hashing import sha256_file
 from .manifest import write_atomic
-from .work import PLAN_NAME, WORK_DIR, BuildError, BuildPlan, make_plan, run_batches
+from .work import PLAN_NAME, WORK_DIR, BuildError, BuildPlan, BuildWorkers, make_plan, run_batches
+from .zod_sam import zod_sam_features
 
 EMBEDDED_FRAMES = 8
 EMBEDDED_SEED = 0
@@ -155,10 +156,12 @@ def build_zod(
     if plan is None:
         return json.loads((out / "build_report.json").read_text(encoding="utf-8"))
     batches = plan.shard_batches(*shard) if shard else plan.batches()
-    run_batches(plan, zod_root, out / WORK_DIR, batches, num_proc=num_proc, on_progress=progress(sum(map(len, batches))))
-    if shard is not None:
-        return None
-    report = assemble(out, plan, [out / WORK_DIR], plan.inputs)
+    schema = zod_sam_features().arrow_schema
+    with BuildWorkers(plan, zod_root, out / WORK_DIR, schema, num_proc=num_proc) as workers:
+        run_batches(workers, batches, on_progress=progress(sum(map(len, batches))))
+        if shard is not None:
+            return None
+        report = assemble(out, plan, [out / WORK_DIR], plan.inputs, map_tasks=workers.map)
     shutil.rmtree(out / WORK_DIR)
     return report
 

@@ -10,7 +10,7 @@ import numpy as np
 from ..pipeline import FrameAnnotation
 from ..sources.frame import RawFrame
 from ..taxonomy import LABEL_COLOURS, label_id
-from .zod_sam import PNG_LEVEL_RGB, png_bytes
+from .examples import PNG_LEVEL_RGB, png_bytes
 
 _UNMAPPED_COLOUR = (255, 255, 255)
 _MASK_ALPHA = 0.55

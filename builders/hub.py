@@ -2,22 +2,21 @@
 
 Output (ARCHITECTURE.md): ``data/<config>/<split>-NNNNN-of-NNNNN.parquet`` (frames in sorted order,
 fixed row-group size, no timestamps), ``README.md`` (card with YAML ``configs:``, ``dataset_info:``,
-``license:``), ``figures/<frame>.png``, ``build_report.json`` and ``manifest.json``. Rows are streamed
-batch by batch, so memory does not grow with the number of frames.
+``license:``), ``figures/<frame>.png``, ``build_report.json`` and ``manifest.json``. Each Parquet shard
+is an independent task (:mod:`.parquet`) that streams its rows batch by batch, so memory does not grow
+with the number of frames and a build's worker processes can write the shards in parallel.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import shutil
 import string
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 from importlib import resources
 from pathlib import Path
 
 import datasets
-import pyarrow as pa
 import pyarrow.parquet as pq
 import yaml
 
@@ -25,11 +24,9 @@ from .. import __version__
 from ..splits import SPLITS, assign_splits
 from ..stats import format_table, table_one
 from .manifest import MANIFEST_FORMAT, MANIFEST_NAME, dump_json, hash_outputs, software_versions, thread_counts, write_atomic
-from .work import BuildError, BuildPlan, batch_stem, done_batches, read_batch_records, read_batch_table
+from .parquet import ShardTask, shard_tasks, write_shard
+from .work import BuildError, BuildPlan, batch_stem, done_batches, read_batch_records
 from .zod_sam import CITATION, zod_sam_features
-
-ROWS_PER_SHARD = 128
-ROW_GROUP_ROWS = 8
 REPORT_NAME = "build_report.json"
 OUTPUT_NAMES = ("data", "figures", "README.md", REPORT_NAME, MANIFEST_NAME)
 LICENSE_REAL = "cc-by-sa-4.0"
@@ -57,95 +54,26 @@ def collect_records(plan: BuildPlan, work_dirs: Sequence[Path]) -> list[tuple[Pa
     return result
 
 
-def _shard_name(split: str, index: int, count: int) -> str:
-    return f"{split}-{index:05d}-of-{count:05d}.parquet"
+def _shard_tasks(out: Path, geometry: str, batches, splits: dict[str, str]) -> list[tuple[str, ShardTask]]:
+    """(split, task) for every Parquet shard of ``data/<geometry>/``, splits in SPLITS order.
 
-
-class _ShardWriter:
-    """Writes one split of one config as ``count`` shards of ``rows_per_shard`` rows, row groups fixed."""
-
-    def __init__(self, folder: Path, split: str, total: int, schema: pa.Schema, rows_per_shard: int):
-        self.folder, self.split, self.schema = folder, split, schema
-        self.rows_per_shard = rows_per_shard
-        self.count = max(1, math.ceil(total / rows_per_shard))
-        self.index, self.in_shard = 0, 0
-        self.nbytes = 0  # uncompressed bytes of the written row groups (the card's num_bytes)
-        self.pending: list[pa.Table] = []
-        self.writer: pq.ParquetWriter | None = None
-        self.paths: list[Path] = []
-
-    def _open(self) -> None:
-        path = self.folder / _shard_name(self.split, self.index, self.count)
-        tmp = path.with_name(f".{path.name}.tmp")
-        self.paths.append(path)
-        self.writer = pq.ParquetWriter(
-            tmp, self.schema, compression="zstd", compression_level=1, use_dictionary=False, write_statistics=["frame_id"]
-        )
-
-    def _close(self) -> None:
-        if self.writer is not None:
-            self.writer.close()
-            path = self.paths[-1]
-            tmp = path.with_name(f".{path.name}.tmp")
-            metadata = pq.read_metadata(tmp)
-            self.nbytes += sum(metadata.row_group(i).total_byte_size for i in range(metadata.num_row_groups))
-            tmp.replace(path)
-            self.writer = None
-
-    def write(self, table: pa.Table) -> None:
-        """Append rows; flushes row groups of exactly ROW_GROUP_ROWS rows (the last one may be short)."""
-        while table.num_rows:
-            if self.writer is None:
-                self._open()
-            take = min(table.num_rows, self.rows_per_shard - self.in_shard)
-            self.pending.append(table.slice(0, take))
-            self.in_shard += take
-            table = table.slice(take)
-            self._flush(final=self.in_shard == self.rows_per_shard)
-            if self.in_shard == self.rows_per_shard:
-                self._close()
-                self.index, self.in_shard = self.index + 1, 0
-
-    def _flush(self, final: bool) -> None:
-        buffered = pa.concat_tables(self.pending) if self.pending else None
-        if buffered is None:
-            return
-        full = (buffered.num_rows // ROW_GROUP_ROWS) * ROW_GROUP_ROWS
-        cut = buffered.num_rows if final else full
-        for start in range(0, cut, ROW_GROUP_ROWS):
-            self.writer.write_table(buffered.slice(start, min(ROW_GROUP_ROWS, cut - start)))
-        rest = buffered.slice(cut)
-        self.pending = [rest] if rest.num_rows else []
-
-    def finish(self) -> list[Path]:
-        if self.writer is None and not self.paths:
-            self._open()  # an empty split still gets one (empty) shard
-        if self.writer is not None:
-            self._flush(final=True)
-            self._close()
-        return self.paths
-
-
-def _write_config(out: Path, geometry: str, batches, splits: dict[str, str], counts: dict[str, int]):
-    """Write ``data/<geometry>/`` shards from the committed ``batches`` (streamed one batch at a time).
-
-    Returns ({split: uncompressed bytes}, shard paths); ``splits`` maps frame id -> split, ``counts``
-    split -> number of rows.
+    ``batches`` are :func:`collect_records`' triples, ``splits`` maps frame id -> split.
     """
-    features = zod_sam_features()
+    schema = zod_sam_features().arrow_schema
     folder = out / "data" / geometry
     folder.mkdir(parents=True, exist_ok=True)
-    writers = {s: _ShardWriter(folder, s, counts[s], features.arrow_schema, ROWS_PER_SHARD) for s in SPLITS if counts[s]}
-    for work, stem, _ in batches:
-        table = read_batch_table(work, stem, geometry)
-        row_splits = [splits[f] for f in table.column("frame_id").to_pylist()]
-        for split, writer in writers.items():
-            if table.num_rows:
-                writer.write(table.filter(pa.array([s == split for s in row_splits])))
-    paths = []
-    for writer in writers.values():
-        paths += writer.finish()
-    return {s: w.nbytes for s, w in writers.items()}, paths
+    batch_file = {
+        record["frame_id"]: str(work / "batches" / f"{stem}.{geometry}.arrow")
+        for work, stem, records in batches
+        for record in records
+        if record["status"] == "built"
+    }
+    tasks = []
+    for split in SPLITS:
+        frame_ids = sorted(f for f, s in splits.items() if s == split)
+        if frame_ids:
+            tasks += [(split, task) for task in shard_tasks(folder, schema, split, frame_ids, batch_file)]
+    return tasks
 
 
 def _front_matter(plan: BuildPlan, counts: dict[str, int], nbytes: dict[str, dict[str, int]], sizes: dict[str, int]) -> str:
@@ -224,10 +152,19 @@ def _render_card(plan, counts, nbytes, sizes, table, figures: list[str], skipped
     ).rstrip("\n") + "\n"
 
 
-def assemble(out: str | Path, plan: BuildPlan, work_dirs: Sequence[Path], input_digests_extra: dict[str, str] | None = None) -> dict:
+def assemble(
+    out: str | Path,
+    plan: BuildPlan,
+    work_dirs: Sequence[Path],
+    input_digests_extra: dict[str, str] | None = None,
+    *,
+    map_tasks: Callable[[Callable, Iterable], Iterable] = map,
+) -> dict:
     """Write the dataset folder ``out`` from the committed batches in ``work_dirs``; returns the report.
 
     ``input_digests_extra`` adds inputs read outside the frames (the index json), path -> sha256.
+    ``map_tasks`` is an ordered map that writes the Parquet shards (the builtin, or a process pool's
+    ``imap``: shards are independent files, so the folder does not depend on it).
     """
     out = Path(out)
     batches = collect_records(plan, work_dirs)
@@ -247,11 +184,13 @@ def assemble(out: str | Path, plan: BuildPlan, work_dirs: Sequence[Path], input_
     counts = {s: sum(1 for v in splits.values() if v == s) for s in SPLITS}
     for name in ("data", "figures"):
         shutil.rmtree(out / name, ignore_errors=True)
-    nbytes, sizes, outputs = {}, {}, []
-    for geometry in plan.geometries:
-        nbytes[geometry], paths = _write_config(out, geometry, batches, splits, counts)
-        sizes[geometry] = sum(p.stat().st_size for p in paths)
-        outputs += [p.relative_to(out).as_posix() for p in paths]
+    tasks = [(geometry, split, task) for geometry in plan.geometries for split, task in _shard_tasks(out, geometry, batches, splits)]
+    nbytes = {g: {s: 0 for s in SPLITS if counts[s]} for g in plan.geometries}
+    sizes, outputs = dict.fromkeys(plan.geometries, 0), []
+    for (geometry, split, _), (path, size) in zip(tasks, map_tasks(write_shard, [task for _, _, task in tasks])):
+        nbytes[geometry][split] += size
+        sizes[geometry] += Path(path).stat().st_size
+        outputs.append(Path(path).relative_to(out).as_posix())
     figures = []
     for frame_id in plan.figure_frames:
         for work in work_dirs:

@@ -6,6 +6,7 @@ config are byte-identical. ``verify`` re-hashes a built folder (and optionally t
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -13,6 +14,8 @@ from collections.abc import Mapping
 from importlib import metadata
 from pathlib import Path
 
+from .. import __version__
+from ..config import ZodBuildConfig, canonical_json
 from ..hashing import sha256_file
 
 MANIFEST_NAME = "manifest.json"
@@ -29,6 +32,11 @@ _DISTRIBUTIONS = {
     "pillow": "pillow",
     "pyarrow": "pyarrow",
 }
+
+
+def build_fingerprint(config: ZodBuildConfig) -> str:
+    """sha256 of the canonical config JSON and the package version: a build's identity and the builder's ``hash``."""
+    return hashlib.sha256(f"{canonical_json(config)}\n{__version__}".encode("ascii")).hexdigest()
 
 
 def _version(distribution: str) -> str | None:

@@ -20,20 +20,20 @@ import io
 import json
 import multiprocessing
 import os
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
 
 from ..config import ZodBuildConfig, canonical_json, parse_config
+from ..hashing import sha256_file
 from ..predictors import make_predictor
 from ..sources.zod import ZodSource
 from ..stats import label_pixel_counts
+from .examples import class_ids_present, examples_table, generate_frames
 from .figures import encode_png, pipeline_figure
-from ..hashing import sha256_file
-from .manifest import dump_json, write_atomic
-from .zod_sam import build_fingerprint, class_ids_present, encode_example, generate_frames, zod_sam_features
+from .manifest import build_fingerprint, dump_json, write_atomic
 
 WORK_DIR = "_work"
 PLAN_NAME = "plan.json"
@@ -129,12 +129,6 @@ def done_batches(work: Path) -> set[str]:
     return {p.name[: -len(".json")] for p in folder.glob("*.json")} if folder.is_dir() else set()
 
 
-def read_batch_table(work: Path, stem: str, geometry: str) -> pa.Table:
-    """The encoded examples of a committed batch for ``geometry``."""
-    with pa.OSFile(str(work / "batches" / f"{stem}.{geometry}.arrow"), "rb") as source:
-        return pa.ipc.open_file(source).read_all()
-
-
 def read_batch_records(work: Path, stem: str) -> list[dict]:
     """The per-frame records of a committed batch."""
     return json.loads((work / "batches" / f"{stem}.json").read_text(encoding="utf-8"))
@@ -149,20 +143,24 @@ def _relative_to(path: str | None, root: Path) -> str | None:
 
 
 class BatchWorker:
-    """Processes batches of one plan: owns a :class:`ZodSource` and its own predictor (one per process)."""
+    """Processes batches of one plan: owns a :class:`ZodSource` and its own predictor (one per process).
 
-    def __init__(self, plan: BuildPlan, zod_root: str | Path, work: str | Path):
+    ``schema`` is the Arrow schema of the rows (``zod_sam_features().arrow_schema``, made by the caller
+    so that workers need not import ``datasets``).
+    """
+
+    def __init__(self, plan: BuildPlan, zod_root: str | Path, work: str | Path, schema: pa.Schema):
         self.plan = plan
         self.config = plan.build_config
         self.root = Path(zod_root)
         self.work = Path(work)
+        self.schema = schema
         self.source = ZodSource(self.root, self.config.source, self.config.lidar)
         self.predictor = make_predictor(self.config.predictor)
-        self.features = zod_sam_features()
 
     def run(self, batch: Sequence[str]) -> int:
         """Process and commit one batch; returns its number of frames."""
-        rows: dict[str, list[dict]] = {g: [] for g in self.plan.geometries}
+        rows: dict[str, list[dict]] = {g: [] for g in self.plan.geometries}  # unencoded examples
         records = []
         outcomes = generate_frames(self.source.read, batch, self.config, self.predictor, self.plan.geometries)
         for outcome in outcomes:
@@ -190,68 +188,102 @@ class BatchWorker:
                 }
             )
             for geometry, example in outcome.examples.items():
-                rows[geometry].append(encode_example(self.features, example))
+                rows[geometry].append(example)
             if outcome.frame_id in self.plan.figure_frames:
                 figure = pipeline_figure(outcome.frame, outcome.annotation, first["sam_label"], self.config.prompts.class_map)
                 write_atomic(self.work / "figures" / f"{outcome.frame_id}.png", encode_png(figure))
         stem = batch_stem(batch)
-        schema = self.features.arrow_schema
-        for geometry, geometry_rows in rows.items():
+        for geometry, examples in rows.items():
             buffer = io.BytesIO()
-            with pa.ipc.new_file(buffer, schema) as writer:
-                writer.write_table(pa.Table.from_pylist(geometry_rows, schema=schema))
+            with pa.ipc.new_file(buffer, self.schema) as writer:
+                writer.write_table(examples_table(examples, self.schema))
             write_atomic(self.work / "batches" / f"{stem}.{geometry}.arrow", buffer.getvalue())
         write_atomic(self.work / "batches" / f"{stem}.json", dump_json(records))
         return len(batch)
 
 
+_WORKER_ARGS: tuple | None = None  # BatchWorker arguments of this process's build (set by BuildWorkers)
 _WORKER: BatchWorker | None = None
 
 
-def _init_worker(plan: BuildPlan, zod_root: str, work: str, threads: int) -> None:
+def _set_worker_args(args: tuple | None, threads: int | None = None) -> None:
+    """Configure this process for a build: BatchWorker arguments and, in worker processes, thread counts."""
+    global _WORKER_ARGS, _WORKER
+    _WORKER_ARGS, _WORKER = args, None
+    if threads is not None:
+        import cv2
+
+        cv2.setNumThreads(threads)
+        if args[0].build_config.predictor.backend == "sam":  # only SAM needs torch: box/GrabCut workers never import it
+            import torch
+
+            torch.set_num_threads(threads)
+
+
+def _run_batch(batch: tuple[str, ...]) -> int:
+    """Process one batch with this process's BatchWorker, made on first use.
+
+    Made here rather than in the pool initializer: an initializer that raises (say, an unreadable SAM
+    checkpoint) makes ``multiprocessing.Pool`` restart the worker forever, an exception here reaches
+    the caller.
+    """
     global _WORKER
-    import cv2
-
-    cv2.setNumThreads(threads)
-    if plan.build_config.predictor.backend == "sam":  # only SAM needs torch: box/GrabCut workers never import it
-        import torch
-
-        torch.set_num_threads(threads)
-    _WORKER = BatchWorker(plan, zod_root, work)
-
-
-def _run_in_worker(batch: tuple[str, ...]) -> int:
-    assert _WORKER is not None, "worker not initialised"
+    if _WORKER is None:
+        assert _WORKER_ARGS is not None, "BuildWorkers not entered"
+        _WORKER = BatchWorker(*_WORKER_ARGS)
     return _WORKER.run(batch)
 
 
+class BuildWorkers:
+    """Where a build's tasks run: ``num_proc`` forkserver processes, or this process when ``num_proc`` is 1.
+
+    A context manager; :meth:`map` and :meth:`map_unordered` run batch tasks (:func:`run_batches`) and
+    Parquet shard tasks (:func:`.hub.assemble`) on the same processes. Worker processes import this
+    module (and :mod:`.parquet`) but not ``datasets``, and split the CPUs' threads between them.
+    """
+
+    def __init__(self, plan: BuildPlan, zod_root: str | Path, work: str | Path, schema: pa.Schema, *, num_proc: int = 1):
+        self.num_proc = num_proc
+        self.work = Path(work)
+        self._args = (plan, str(zod_root), str(work), schema)
+        self._pool = None
+
+    def __enter__(self) -> "BuildWorkers":
+        if self.num_proc <= 1:
+            _set_worker_args(self._args)
+            return self
+        threads = max(1, (os.cpu_count() or 1) // self.num_proc)
+        context = multiprocessing.get_context("forkserver")  # fork after pyarrow/torch threads can deadlock
+        context.set_forkserver_preload([__name__, f"{__package__}.parquet"])
+        self._pool = context.Pool(self.num_proc, initializer=_set_worker_args, initargs=(self._args, threads))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._pool is None:
+            _set_worker_args(None)
+        else:
+            self._pool.terminate() if exc[0] is not None else self._pool.close()
+            self._pool.join()
+            self._pool = None
+
+    def map(self, function: Callable, tasks: Iterable) -> Iterator:
+        """``function`` over ``tasks``, results in task order."""
+        return map(function, tasks) if self._pool is None else self._pool.imap(function, tasks)
+
+    def map_unordered(self, function: Callable, tasks: Iterable) -> Iterator:
+        """``function`` over ``tasks``, results as they finish."""
+        return map(function, tasks) if self._pool is None else self._pool.imap_unordered(function, tasks)
+
+
 def run_batches(
-    plan: BuildPlan,
-    zod_root: str | Path,
-    work: str | Path,
-    batches: Sequence[tuple[str, ...]],
-    *,
-    num_proc: int = 1,
-    on_progress: Callable[[int], None] = lambda frames: None,
+    workers: BuildWorkers, batches: Sequence[tuple[str, ...]], *, on_progress: Callable[[int], None] = lambda frames: None
 ) -> None:
-    """Process ``batches`` (skipping committed ones) in ``num_proc`` processes, each with its own predictor.
+    """Process ``batches`` (skipping committed ones) on ``workers``, each process with its own predictor.
 
     ``on_progress(frames)`` is called in this process after each committed batch.
     """
-    work = Path(work)
-    finished = done_batches(work)
+    finished = done_batches(workers.work)
     todo = [b for b in batches if batch_stem(b) not in finished]
     on_progress(sum(len(b) for b in batches) - sum(len(b) for b in todo))
-    if not todo:
-        return
-    if num_proc <= 1:
-        worker = BatchWorker(plan, zod_root, work)
-        for batch in todo:
-            on_progress(worker.run(batch))
-        return
-    threads = max(1, (os.cpu_count() or 1) // num_proc)
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload([__name__])
-    with context.Pool(num_proc, initializer=_init_worker, initargs=(plan, str(zod_root), str(work), threads)) as pool:
-        for frames in pool.imap_unordered(_run_in_worker, todo):
-            on_progress(frames)
+    for frames in workers.map_unordered(_run_batch, todo):
+        on_progress(frames)

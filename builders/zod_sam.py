@@ -2,26 +2,22 @@
 
 ``ZodSam`` is a ``datasets.GeneratorBasedBuilder`` instantiated directly (datasets 5 loads no
 scripts). The Hub export (:mod:`.hub`) writes Parquet shards from the same generator,
-:func:`generate_frames`, so the builder and the exported folder hold the same examples.
+:func:`.examples.generate_frames`, so the builder and the exported folder hold the same examples.
 """
 
 from __future__ import annotations
 
-import hashlib
-from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Mapping
 
-import cv2
 import datasets
-import numpy as np
 
 from .. import __version__
-from ..config import ZodBuildConfig, canonical_json
-from ..pipeline import GEOMETRIES, FrameAnnotation, annotate_frame, render_examples
+from ..config import ZodBuildConfig
 from ..predictors import MaskPredictor
-from ..sources.frame import FrameError, RawFrame
+from ..sources.frame import FrameError
 from ..taxonomy import LABEL_NAMES
+from .examples import generate_frames
+from .manifest import build_fingerprint
 
 DEFAULT_GEOMETRY = "frames-768"
 
@@ -62,61 +58,6 @@ def zod_sam_features() -> datasets.Features:
             ),
         }
     )
-
-
-def build_fingerprint(config: ZodBuildConfig) -> str:
-    """sha256 of the canonical config JSON and the package version: the builder's ``hash``."""
-    return hashlib.sha256(f"{canonical_json(config)}\n{__version__}".encode("ascii")).hexdigest()
-
-
-@dataclass(frozen=True)
-class FrameOutcome:
-    """What became of one frame.
-
-    Attributes:
-        frame_id: the 6-digit id.
-        examples: geometry name -> example dict (the columns, arrays unencoded); None when skipped.
-        error: the FrameError that skipped the frame, else None.
-        frame: the raw frame (None when it could not be read).
-        annotation: prompts and fused map (None when skipped).
-    """
-
-    frame_id: str
-    examples: dict[str, dict[str, Any]] | None
-    error: FrameError | None = None
-    frame: RawFrame | None = None
-    annotation: FrameAnnotation | None = None
-
-
-def generate_frames(
-    read_frame,
-    frame_ids: Iterable[str],
-    config: ZodBuildConfig,
-    predictor: MaskPredictor,
-    geometries: Sequence[str] = GEOMETRIES,
-) -> Iterator[FrameOutcome]:
-    """Run the pipeline over ``frame_ids`` in the given order, one :class:`FrameOutcome` per frame.
-
-    Args:
-        read_frame: ``frame_id -> RawFrame`` (e.g. ``ZodSource.read``); raises FrameError.
-        frame_ids: ids to process.
-        config: the build config.
-        predictor: the mask predictor (prompts and masks are computed once per frame, every geometry
-            is rendered from them).
-        geometries: which of ``frames-768`` / ``frames-384`` to render.
-
-    A bad frame yields an outcome with ``error`` set instead of raising, so a build goes on.
-    """
-    for frame_id in frame_ids:
-        frame = None
-        try:
-            frame = read_frame(frame_id)
-            annotation = annotate_frame(frame, config, predictor)
-            examples = render_examples(frame, annotation, config, geometries)
-        except FrameError as error:
-            yield FrameOutcome(frame_id, None, error, frame)
-            continue
-        yield FrameOutcome(frame_id, examples, None, frame, annotation)
 
 
 class ZodSamConfig(datasets.BuilderConfig):
@@ -179,35 +120,3 @@ class ZodSam(datasets.GeneratorBasedBuilder):
                 self.skipped.append(outcome.error)
                 continue
             yield outcome.frame_id, outcome.examples[self.config.name]
-
-
-def class_ids_present(example: Mapping[str, Any]) -> list[int]:
-    """Sorted object label ids (2..5) among an example's prompts."""
-    return sorted({int(p["label"]) for p in example["prompts"]})
-
-
-#: Image-valued columns and the PNG compression level (OpenCV, 0-9) each kind is written with.
-IMAGE_COLUMNS: tuple[str, ...] = ("image", "sam_label", "camera_label", "lidar_label", "lidar_image")
-PNG_LEVEL_RGB = 3  # camera and LiDAR images: ~4x faster than level 6 for ~5 % more bytes
-PNG_LEVEL_LABEL = 6  # label maps: tiny either way, level 6 makes them ~3x smaller
-
-
-def png_bytes(array: np.ndarray, level: int) -> bytes:
-    """PNG bytes of an (H, W) uint8 map or an (H, W, 3) uint8 RGB image (deterministic for equal pixels)."""
-    pixels = cv2.cvtColor(array, cv2.COLOR_RGB2BGR) if array.ndim == 3 else array
-    ok, data = cv2.imencode(".png", pixels, [cv2.IMWRITE_PNG_COMPRESSION, level])
-    if not ok:
-        raise ValueError(f"PNG encoding failed for an array of shape {array.shape}")
-    return data.tobytes()
-
-
-def encode_example(features: datasets.Features, example: Mapping[str, Any]) -> dict[str, Any]:
-    """An example in the Arrow-ready form of ``features``: images as PNG bytes (OpenCV, see PNG_LEVEL_*)."""
-    row = dict(example)
-    for column in IMAGE_COLUMNS:
-        if row[column] is not None:
-            level = PNG_LEVEL_RGB if row[column].ndim == 3 else PNG_LEVEL_LABEL
-            row[column] = {"bytes": png_bytes(row[column], level), "path": None}
-    if row.get("lidar_points") is not None:
-        row["lidar_points"] = np.ascontiguousarray(row["lidar_points"], dtype=np.float32)
-    return features.encode_example(row)

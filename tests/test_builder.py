@@ -18,7 +18,8 @@ import pytest
 import yaml
 
 from zod_sam_dataset.builders.build import build_zod, merge_shards
-from zod_sam_dataset.builders.hub import ROW_GROUP_ROWS, measure_table_one
+from zod_sam_dataset.builders.hub import measure_table_one
+from zod_sam_dataset.builders.parquet import ROW_GROUP_ROWS
 from zod_sam_dataset.builders.manifest import verify
 from zod_sam_dataset.builders.work import BuildError
 from zod_sam_dataset.builders.zod_sam import ZodSam
@@ -256,3 +257,19 @@ def test_generator_based_builder_yields_the_exported_rows(small_build_config, bu
         assert [np.asarray(i).tobytes() for i in built[split]["camera_label"]] == [
             np.asarray(i).tobytes() for i in exported[split]["camera_label"]
         ]
+
+
+@pytest.mark.timeout(180)
+def test_a_worker_that_cannot_start_fails_the_build(small_build_config, small_zod_tree, tmp_path):
+    """An unreadable SAM checkpoint in --num-proc 2 workers is an error, not workers restarted forever."""
+    from zod_sam_dataset.config import PredictorConfig
+    from zod_sam_dataset.predictors.checkpoints import CheckpointError
+
+    root, _ = small_zod_tree
+    checkpoint = tmp_path / "sam_vit_b.pth"
+    checkpoint.write_bytes(b"PK\x03\x04 not a whole checkpoint")
+    predictor = PredictorConfig(backend="sam", sam_model="vit_b", sam_checkpoint=str(checkpoint), working_long_side=320)
+    config = small_build_config.model_copy(update={"predictor": predictor})
+    with pytest.raises(CheckpointError, match="sam_vit_b.pth"):
+        build_zod(tmp_path / "out", config, zod_root=root, num_proc=2)
+    assert (tmp_path / "out" / "_work" / "plan.json").is_file()  # nothing built: resumable once fixed

@@ -165,6 +165,15 @@ def kannala_brandt(xyz: np.ndarray, intrinsics: np.ndarray, distortion: np.ndarr
     return np.column_stack([u, v])
 
 
+def _affine_row(points: np.ndarray, row: np.ndarray) -> np.ndarray:
+    """``points @ row[:3] + row[3]`` for (M, 3) points, as column multiply-adds.
+
+    Not a BLAS call on purpose: OpenBLAS spreads a matrix-vector product over every core and spins its
+    threads, so two build processes doing this slowed each other 2.5x (benchmarks/bench_build.py).
+    """
+    return points[:, 0] * row[0] + points[:, 1] * row[1] + points[:, 2] * row[2] + row[3]
+
+
 def project_to_camera(
     points_lidar: np.ndarray,
     calibration: CameraCalibration,
@@ -201,11 +210,10 @@ def project_to_camera(
 
     finite = _finite_rows(points)
     transform = calibration.lidar_to_camera().astype(np.float32)
-    z = finite @ transform[2, :3] + transform[2, 3]
+    z = _affine_row(finite, transform[2])
     in_front = np.flatnonzero(z > 0)
-    x = (finite @ transform[0, :3] + transform[0, 3])[in_front]
-    y = (finite @ transform[1, :3] + transform[1, 3])[in_front]
-    z = z[in_front]
+    front = finite[in_front]
+    x, y, z = _affine_row(front, transform[0]), _affine_row(front, transform[1]), z[in_front]
     in_fov = np.flatnonzero(_within_half_angle(x, z, h_fov / 2.0) & _within_half_angle(y, z, v_fov / 2.0))
     x, y, z = x[in_fov], y[in_fov], z[in_fov]
     u, v = _kannala_brandt_columns(x, y, z, intrinsics, distortion)

@@ -1,0 +1,128 @@
+"""Frames to encoded rows without ``datasets``: the per-frame loop, PNG encoding and a batch's Arrow table.
+
+Build workers import this module, not ``datasets`` (whose import costs most of a worker's start-up);
+the Arrow schema they write comes from :func:`.zod_sam.zod_sam_features` in the main process. The table
+:func:`examples_table` makes equals ``pa.Table.from_pylist([features.encode_example(e) ...], schema)``
+(tested), built column-wise: the LiDAR points go from numpy to Arrow without Python floats.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+import pyarrow as pa
+
+from ..config import ZodBuildConfig
+from ..pipeline import GEOMETRIES, FrameAnnotation, annotate_frame, render_examples
+from ..predictors import MaskPredictor
+from ..sources.frame import FrameError, RawFrame
+
+#: Image-valued columns and the PNG compression level (OpenCV, 0-9) each kind is written with.
+IMAGE_COLUMNS: tuple[str, ...] = ("image", "sam_label", "camera_label", "lidar_label", "lidar_image")
+PNG_LEVEL_RGB = 3  # camera and LiDAR images: ~4x faster than level 6 for ~5 % more bytes
+PNG_LEVEL_LABEL = 6  # label maps: tiny either way, level 6 makes them ~3x smaller
+POINTS_COLUMN = "lidar_points"
+
+
+@dataclass(frozen=True)
+class FrameOutcome:
+    """What became of one frame.
+
+    Attributes:
+        frame_id: the 6-digit id.
+        examples: geometry name -> example dict (the columns, arrays unencoded); None when skipped.
+        error: the FrameError that skipped the frame, else None.
+        frame: the raw frame (None when it could not be read).
+        annotation: prompts and fused map (None when skipped).
+    """
+
+    frame_id: str
+    examples: dict[str, dict[str, Any]] | None
+    error: FrameError | None = None
+    frame: RawFrame | None = None
+    annotation: FrameAnnotation | None = None
+
+
+def generate_frames(
+    read_frame,
+    frame_ids: Iterable[str],
+    config: ZodBuildConfig,
+    predictor: MaskPredictor,
+    geometries: Sequence[str] = GEOMETRIES,
+) -> Iterator[FrameOutcome]:
+    """Run the pipeline over ``frame_ids`` in the given order, one :class:`FrameOutcome` per frame.
+
+    Args:
+        read_frame: ``frame_id -> RawFrame`` (e.g. ``ZodSource.read``); raises FrameError.
+        frame_ids: ids to process.
+        config: the build config.
+        predictor: the mask predictor (prompts and masks are computed once per frame, every geometry
+            is rendered from them).
+        geometries: which of ``frames-768`` / ``frames-384`` to render.
+
+    A bad frame yields an outcome with ``error`` set instead of raising, so a build goes on.
+    """
+    for frame_id in frame_ids:
+        frame = None
+        try:
+            frame = read_frame(frame_id)
+            annotation = annotate_frame(frame, config, predictor)
+            examples = render_examples(frame, annotation, config, geometries)
+        except FrameError as error:
+            yield FrameOutcome(frame_id, None, error, frame)
+            continue
+        yield FrameOutcome(frame_id, examples, None, frame, annotation)
+
+
+def class_ids_present(example: Mapping[str, Any]) -> list[int]:
+    """Sorted object label ids (2..5) among an example's prompts."""
+    return sorted({int(p["label"]) for p in example["prompts"]})
+
+
+def png_bytes(array: np.ndarray, level: int) -> bytes:
+    """PNG bytes of an (H, W) uint8 map or an (H, W, 3) uint8 RGB image (deterministic for equal pixels)."""
+    pixels = cv2.cvtColor(array, cv2.COLOR_RGB2BGR) if array.ndim == 3 else array
+    ok, data = cv2.imencode(".png", pixels, [cv2.IMWRITE_PNG_COMPRESSION, level])
+    if not ok:
+        raise ValueError(f"PNG encoding failed for an array of shape {array.shape}")
+    return data.tobytes()
+
+
+def _image_cell(array: np.ndarray | None) -> dict[str, Any] | None:
+    if array is None:
+        return None
+    return {"bytes": png_bytes(array, PNG_LEVEL_RGB if array.ndim == 3 else PNG_LEVEL_LABEL), "path": None}
+
+
+def _points_array(points: Sequence[np.ndarray | None], type_: pa.DataType) -> pa.Array:
+    """A ``list<fixed_size_list<float32>[5]>`` array from per-row (K, 5) float32 arrays (None -> null)."""
+    width = type_.value_type.list_size
+    present = [np.asarray(p, dtype=np.float32).reshape(-1, width) for p in points if p is not None]
+    lengths = np.array([0 if p is None else len(p) for p in points], dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
+    flat = np.concatenate(present).reshape(-1) if present else np.zeros(0, np.float32)
+    rows = pa.FixedSizeListArray.from_arrays(pa.array(flat, type_.value_type.value_type), width)
+    nulls = pa.array([p is None for p in points], pa.bool_())
+    return pa.ListArray.from_arrays(pa.array(offsets), rows, type=type_, mask=nulls)
+
+
+def examples_table(examples: Sequence[Mapping[str, Any]], schema: pa.Schema) -> pa.Table:
+    """The Arrow table of ``examples`` (dicts of :func:`..pipeline.render_examples`) in ``schema``.
+
+    Image columns become PNG ``{"bytes", "path": None}`` cells (levels ``PNG_LEVEL_*``), LiDAR points a
+    list of fixed-size float32 rows, the rest is converted by pyarrow to the schema's types.
+    """
+    columns = []
+    for field in schema:
+        values = [example[field.name] for example in examples]
+        if field.name in IMAGE_COLUMNS:
+            columns.append(pa.array([_image_cell(v) for v in values], field.type))
+        elif field.name == POINTS_COLUMN:
+            columns.append(_points_array(values, field.type))
+        else:
+            columns.append(pa.array(values, field.type))
+    return pa.Table.from_arrays(columns, schema=schema)
