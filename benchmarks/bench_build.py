@@ -4,10 +4,11 @@ Prints one JSON object. Usage:
 
     python benchmarks/bench_build.py [--frames 50] [--image-size 3848x2168] [--work DIR]
 
-Each build runs ``zod-sam build zod`` with the box predictor in a subprocess; peak RSS is the
-largest resident set of any one process of that build (``os.wait4``; workers count separately). Reading compares ``load_dataset(...,
-"frames-384").with_format("torch")`` in a ``DataLoader`` against the same images, labels and LiDAR
-images read from PNG files with OpenCV.
+Each build runs ``zod-sam build zod`` with the box predictor in a subprocess; peak RSS is the largest
+resident set of any one process of that build (``os.wait4``; workers count separately). Reading
+compares the built ``frames-384`` train split in a ``DataLoader`` (``with_format("torch")``, which
+decodes with PIL, and ``zod_sam_dataset.reading.with_torch_images``, which decodes with OpenCV) against
+the same PNG files read from a folder with the same two decoders.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -24,7 +26,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from PIL import Image
 from torch.utils.data import DataLoader, Dataset
+
+from zod_sam_dataset.reading import png_to_tensor, with_torch_images
 
 COLUMNS = ("image", "camera_label", "lidar_image")
 
@@ -42,26 +47,31 @@ def timed_build(tree: Path, out: Path, num_proc: int) -> dict:
     return {"seconds": round(seconds, 2), "peak_rss_mib": round(usage.ru_maxrss / 1024, 1)}
 
 
-class PngFolder(Dataset):
-    """The same columns read back from PNG files (one file per column and frame)."""
+def _read_pil(path: Path) -> torch.Tensor:
+    """(C, H, W) uint8, decoded as ``datasets`` decodes an Image cell (PIL) and laid out as its torch format."""
+    with Image.open(path) as image:
+        array = np.asarray(image)
+    return torch.from_numpy(np.ascontiguousarray((array[:, :, None] if array.ndim == 2 else array).transpose(2, 0, 1)))
 
-    def __init__(self, folder: Path, frame_ids: list[str]):
-        self.folder, self.frame_ids = folder, frame_ids
+
+READERS = {"pil": _read_pil, "opencv": lambda path: png_to_tensor(path.read_bytes())}
+
+
+class PngFolder(Dataset):
+    """The same columns read back from PNG files (one file per column and frame) with one of READERS."""
+
+    def __init__(self, folder: Path, frame_ids: list[str], reader: str):
+        self.folder, self.frame_ids, self.read = folder, frame_ids, READERS[reader]
 
     def __len__(self) -> int:
         return len(self.frame_ids)
 
     def __getitem__(self, index: int) -> dict:
-        item = {}
-        for column in COLUMNS:
-            array = cv2.imread(str(self.folder / f"{self.frame_ids[index]}_{column}.png"), cv2.IMREAD_UNCHANGED)
-            if array.ndim == 3:
-                array = cv2.cvtColor(array, cv2.COLOR_BGR2RGB)
-            item[column] = torch.from_numpy(array)
-        return item
+        frame_id = self.frame_ids[index]
+        return {c: self.read(self.folder / f"{frame_id}_{c}.png") for c in COLUMNS}
 
 
-def samples_per_second(dataset, epochs: int = 3) -> float:
+def samples_per_second(dataset, epochs: int) -> float:
     loader = DataLoader(dataset, batch_size=8, num_workers=0)
     start, count = time.perf_counter(), 0
     for _ in range(epochs):
@@ -70,30 +80,46 @@ def samples_per_second(dataset, epochs: int = 3) -> float:
     return count / (time.perf_counter() - start)
 
 
-def reading(out: Path, cache: Path) -> dict:
+def reading(out: Path, cache: Path, *, epochs: int = 8, repeats: int = 5) -> dict:
+    """Samples/s of the built frames-384 train split through ``with_format("torch")`` and of a PNG folder.
+
+    Two ways to read the split: ``with_format("torch", dtype=torch.uint8)`` (``datasets`` decodes with
+    PIL) and :func:`zod_sam_dataset.reading.with_torch_images` (OpenCV). The folder holds the very PNG
+    files stored in the Parquet shards, read with PIL and with OpenCV, so each pair differs only in the
+    container. Every reader yields the same tensors ((C, H, W) uint8, checked on the first sample).
+    Rates are medians of ``repeats`` interleaved runs of ``epochs`` epochs each.
+    """
     import datasets
+    import pyarrow.parquet as pq
 
     split = datasets.load_dataset(str(out), "frames-384", split="train", cache_dir=str(cache))
     split = split.select_columns(list(COLUMNS))
     png = cache / "png"
     png.mkdir()
     ids = []
-    for index, row in enumerate(split):
-        frame_id = f"{index:06d}"
-        ids.append(frame_id)
-        for column in COLUMNS:
-            array = np.asarray(row[column])
-            if array.ndim == 3:
-                array = cv2.cvtColor(array, cv2.COLOR_RGB2BGR)
-            cv2.imwrite(str(png / f"{frame_id}_{column}.png"), array)
-    parquet_rate = samples_per_second(split.with_format("torch"))
-    png_rate = samples_per_second(PngFolder(png, ids))
-    return {
-        "rows": len(ids),
-        "parquet_torch_samples_per_s": round(parquet_rate, 1),
-        "png_folder_samples_per_s": round(png_rate, 1),
-        "parquet_over_png": round(parquet_rate / png_rate, 2),
+    for shard in sorted((out / "data" / "frames-384").glob("train-*.parquet")):
+        for row in pq.read_table(shard, columns=list(COLUMNS)).to_pylist():
+            frame_id = f"{len(ids):06d}"
+            ids.append(frame_id)
+            for column in COLUMNS:
+                (png / f"{frame_id}_{column}.png").write_bytes(row[column]["bytes"])
+    readers = {
+        "parquet_pil": split.with_format("torch", dtype=torch.uint8),
+        "parquet_opencv": with_torch_images(split),
+        **{f"png_folder_{r}": PngFolder(png, ids, r) for r in READERS},
     }
+    first = {name: dataset[0] for name, dataset in readers.items()}
+    for name, sample in first.items():
+        assert all(torch.equal(sample[c], first["parquet_pil"][c]) for c in COLUMNS), f"{name} reads other tensors"
+    rates: dict[str, list[float]] = {name: [] for name in readers}
+    for _ in range(repeats):
+        for name, dataset in readers.items():
+            rates[name].append(samples_per_second(dataset, epochs))
+    median = {name: statistics.median(values) for name, values in rates.items()}
+    result = {"rows": len(ids), **{f"{name}_samples_per_s": round(rate, 1) for name, rate in median.items()}}
+    for reader in READERS:
+        result[f"parquet_over_png_{reader}"] = round(median[f"parquet_{reader}"] / median[f"png_folder_{reader}"], 2)
+    return result
 
 
 def _png_encodes(count: int) -> float:

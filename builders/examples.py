@@ -21,10 +21,18 @@ from ..pipeline import GEOMETRIES, FrameAnnotation, annotate_frame, render_examp
 from ..predictors import MaskPredictor
 from ..sources.frame import FrameError, RawFrame
 
-#: Image-valued columns and the PNG compression level (OpenCV, 0-9) each kind is written with.
-IMAGE_COLUMNS: tuple[str, ...] = ("image", "sam_label", "camera_label", "lidar_label", "lidar_image")
-PNG_LEVEL_RGB = 3  # camera and LiDAR images: ~4x faster than level 6 for ~5 % more bytes
-PNG_LEVEL_LABEL = 6  # label maps: tiny either way, level 6 makes them ~3x smaller
+_UNFILTERED = [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+#: OpenCV ``imencode`` parameters of each image column. The camera image keeps libpng's adaptive row
+#: filters (photos need them) at level 3 (~4x faster than 6 for ~5 % more bytes). The LiDAR image
+#: (sparse) and the label maps (piecewise constant) are written unfiltered: there filters only cost
+#: time (2x slower to encode for about the same size); label maps at level 6, tiny either way.
+PNG_PHOTO = [cv2.IMWRITE_PNG_COMPRESSION, 3]
+PNG_PARAMS: dict[str, list[int]] = {
+    "image": PNG_PHOTO,
+    "lidar_image": [cv2.IMWRITE_PNG_COMPRESSION, 3, *_UNFILTERED],
+    **dict.fromkeys(("sam_label", "camera_label", "lidar_label"), [cv2.IMWRITE_PNG_COMPRESSION, 6, *_UNFILTERED]),
+}
+IMAGE_COLUMNS: tuple[str, ...] = tuple(PNG_PARAMS)
 POINTS_COLUMN = "lidar_points"
 
 
@@ -83,19 +91,21 @@ def class_ids_present(example: Mapping[str, Any]) -> list[int]:
     return sorted({int(p["label"]) for p in example["prompts"]})
 
 
-def png_bytes(array: np.ndarray, level: int) -> bytes:
-    """PNG bytes of an (H, W) uint8 map or an (H, W, 3) uint8 RGB image (deterministic for equal pixels)."""
+def png_bytes(array: np.ndarray, params: list[int]) -> bytes:
+    """PNG bytes of an (H, W) uint8 map or an (H, W, 3) uint8 RGB image with OpenCV ``imencode`` ``params``.
+
+    Deterministic: equal pixels and parameters give equal bytes.
+    """
     pixels = cv2.cvtColor(array, cv2.COLOR_RGB2BGR) if array.ndim == 3 else array
-    ok, data = cv2.imencode(".png", pixels, [cv2.IMWRITE_PNG_COMPRESSION, level])
+    ok, data = cv2.imencode(".png", pixels, params)
     if not ok:
         raise ValueError(f"PNG encoding failed for an array of shape {array.shape}")
     return data.tobytes()
 
 
-def _image_cell(array: np.ndarray | None) -> dict[str, Any] | None:
-    if array is None:
-        return None
-    return {"bytes": png_bytes(array, PNG_LEVEL_RGB if array.ndim == 3 else PNG_LEVEL_LABEL), "path": None}
+def _image_cells(column: str, arrays: Sequence[np.ndarray | None]) -> list[dict[str, Any] | None]:
+    """Datasets ``Image`` cells ``{"bytes": PNG, "path": None}`` of one column (None stays None)."""
+    return [None if a is None else {"bytes": png_bytes(a, PNG_PARAMS[column]), "path": None} for a in arrays]
 
 
 def _points_array(points: Sequence[np.ndarray | None], type_: pa.DataType) -> pa.Array:
@@ -113,14 +123,14 @@ def _points_array(points: Sequence[np.ndarray | None], type_: pa.DataType) -> pa
 def examples_table(examples: Sequence[Mapping[str, Any]], schema: pa.Schema) -> pa.Table:
     """The Arrow table of ``examples`` (dicts of :func:`..pipeline.render_examples`) in ``schema``.
 
-    Image columns become PNG ``{"bytes", "path": None}`` cells (levels ``PNG_LEVEL_*``), LiDAR points a
+    Image columns become PNG ``{"bytes", "path": None}`` cells (``PNG_PARAMS``), LiDAR points a
     list of fixed-size float32 rows, the rest is converted by pyarrow to the schema's types.
     """
     columns = []
     for field in schema:
         values = [example[field.name] for example in examples]
         if field.name in IMAGE_COLUMNS:
-            columns.append(pa.array([_image_cell(v) for v in values], field.type))
+            columns.append(pa.array(_image_cells(field.name, values), field.type))
         elif field.name == POINTS_COLUMN:
             columns.append(_points_array(values, field.type))
         else:

@@ -10,7 +10,7 @@ import numpy as np
 from ..pipeline import FrameAnnotation
 from ..sources.frame import RawFrame
 from ..taxonomy import LABEL_COLOURS, label_id
-from .examples import PNG_LEVEL_RGB, png_bytes
+from .examples import PNG_PHOTO, png_bytes
 
 _UNMAPPED_COLOUR = (255, 255, 255)
 _MASK_ALPHA = 0.55
@@ -55,4 +55,4 @@ def pipeline_figure(
 
 def encode_png(image: np.ndarray) -> bytes:
     """PNG bytes of an (H, W, 3) uint8 RGB figure."""
-    return png_bytes(image, PNG_LEVEL_RGB)
+    return png_bytes(image, PNG_PHOTO)
