@@ -4,8 +4,8 @@ Prints one JSON object. Usage:
 
     python benchmarks/bench_build.py [--frames 50] [--image-size 3848x2168] [--work DIR]
 
-Each build runs ``zod-sam build zod`` with the box predictor in a subprocess; peak RSS is the largest
-resident set of any one process of that build (``os.wait4``; workers count separately). Reading
+Each build runs ``zod-sam build zod`` with the box predictor in a subprocess; peak memory is polled
+from /proc: the largest peak RSS of one process of the build and the largest RSS of all together. Reading
 compares the built ``frames-384`` train split in a ``DataLoader`` (``with_format("torch")``, which
 decodes with PIL, and ``zod_sam_dataset.reading.with_torch_images``, which decodes with OpenCV) against
 the same PNG files read from a folder with the same two decoders.
@@ -20,6 +20,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -34,17 +35,75 @@ from zod_sam_dataset.reading import png_to_tensor, with_torch_images
 COLUMNS = ("image", "camera_label", "lidar_image")
 
 
+def _process_tree(root: int) -> list[int]:
+    """``root`` and its live descendants (from /proc)."""
+    parents = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents[int(stat.parent.name)] = int(fields[1])
+    tree, frontier = [root], [root]
+    while frontier:
+        frontier = [pid for pid, parent in parents.items() if parent in frontier]
+        tree += frontier
+    return tree
+
+
+def _status_kib(pid: int, field: str) -> int:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+class TreeMemory(threading.Thread):
+    """Polls a process tree: the largest per-process peak (VmHWM) and the largest summed RSS (MiB).
+
+    Not ``wait4``'s ``ru_maxrss``: Linux carries the high-water mark across ``exec``, so a build
+    started from this (large) benchmark process would report this process's size.
+    """
+
+    def __init__(self, root: int, interval: float = 0.1):
+        super().__init__(daemon=True)
+        self.root, self.interval = root, interval
+        self.process_peak_kib: dict[int, int] = {}
+        self.total_peak_kib = 0
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        while not self.done.wait(self.interval):
+            tree = _process_tree(self.root)
+            for pid in tree:
+                self.process_peak_kib[pid] = max(self.process_peak_kib.get(pid, 0), _status_kib(pid, "VmHWM"))
+            self.total_peak_kib = max(self.total_peak_kib, sum(_status_kib(pid, "VmRSS") for pid in tree))
+
+    def result(self) -> dict:
+        return {
+            "peak_rss_mib_largest_process": round(max(self.process_peak_kib.values(), default=0) / 1024, 1),
+            "peak_rss_mib_all_processes": round(self.total_peak_kib / 1024, 1),
+        }
+
+
 def timed_build(tree: Path, out: Path, num_proc: int) -> dict:
-    """Run one build in a subprocess; returns seconds and the peak RSS (MiB) of its process tree."""
+    """Run one build in a subprocess; returns seconds and the peak RSS of its process tree (TreeMemory)."""
     argv = [sys.executable, "-m", "zod_sam_dataset.cli", "build", "zod", str(out), "--zod-root", str(tree)]
     argv += ["--frames", "all", "--predictor", "box", "--num-proc", str(num_proc)]
     start = time.perf_counter()
     process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _, status, usage = os.wait4(process.pid, 0)
+    memory = TreeMemory(process.pid)
+    memory.start()
+    status = process.wait()
     seconds = time.perf_counter() - start
+    memory.done.set()
+    memory.join()
     if status != 0:
         raise RuntimeError(f"build failed with status {status}: {' '.join(argv)}")
-    return {"seconds": round(seconds, 2), "peak_rss_mib": round(usage.ru_maxrss / 1024, 1)}
+    return {"seconds": round(seconds, 2), **memory.result()}
 
 
 def _read_pil(path: Path) -> torch.Tensor:
