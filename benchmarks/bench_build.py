@@ -2,7 +2,7 @@
 
 Prints one JSON object. Usage:
 
-    python benchmarks/bench_build.py [--frames 50] [--image-size 3848x2168] [--work DIR]
+    python benchmarks/bench_build.py [--frames 50] [--image-size 3848x2168] [--repeats 3] [--work DIR]
 
 Each build runs ``zod-sam build zod`` with the box predictor in a subprocess; peak memory is polled
 from /proc: the largest peak RSS of one process of the build and the largest RSS of all together. Reading
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -224,6 +225,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=50)
     parser.add_argument("--image-size", default="3848x2168", help="WxH of the synthetic camera images")
     parser.add_argument("--work", help="scratch folder (default: a temporary one)")
+    parser.add_argument("--repeats", type=int, default=3, help="builds per process count (median reported)")
     args = parser.parse_args()
     width, height = (int(v) for v in args.image_size.lower().split("x"))
     ceiling = machine_ceiling()
@@ -233,9 +235,13 @@ def main() -> None:
         scratch = Path(scratch)
         tree = scratch / "zod"
         write_synthetic_zod(tree, frames=args.frames, seed=0, image_size=(width, height))
-        builds = {n: timed_build(tree, scratch / f"out{n}", n) for n in (1, 2)}
-        for n, result in builds.items():
-            result["frames_per_s"] = round(args.frames / result["seconds"], 3)
+        runs: dict[int, list[dict]] = {1: [], 2: []}
+        for repeat in range(args.repeats):  # interleaved, so drifting machine load hits both alike
+            for n in runs:
+                out = scratch / f"out{n}"
+                shutil.rmtree(out, ignore_errors=True)
+                runs[n].append(timed_build(tree, out, n))
+        builds = {n: _summary(results, args.frames) for n, results in runs.items()}
         speedup = builds[1]["seconds"] / builds[2]["seconds"]
         differing = _differing_files(scratch / "out1", scratch / "out2")
         result = {
@@ -244,12 +250,20 @@ def main() -> None:
             "predictor": "box",
             "cpu_count": os.cpu_count(),
             "build": {f"num_proc_{n}": r for n, r in builds.items()},
-            "speedup_2_over_1": round(speedup, 2),
+            "speedup_2_over_1": round(speedup, 2),  # of the median times
+            "speedup_2_over_1_per_repeat": [round(a["seconds"] / b["seconds"], 2) for a, b in zip(runs[1], runs[2])],
             "machine_ceiling": ceiling,
             "differing_files_1_vs_2": differing,
             "reading_frames_384_train": reading(scratch / "out1", scratch / "cache"),
         }
     print(json.dumps(result, indent=2))
+
+
+def _summary(results: list[dict], frames: int) -> dict:
+    """Median seconds (and frames/s) of repeated builds, every run's seconds, the largest memory peaks."""
+    seconds = statistics.median(r["seconds"] for r in results)
+    peaks = {key: max(r[key] for r in results) for key in results[0] if key.startswith("peak_")}
+    return {"seconds": seconds, "runs": [r["seconds"] for r in results], "frames_per_s": round(frames / seconds, 3), **peaks}
 
 
 def _differing_files(a: Path, b: Path) -> list[str]:

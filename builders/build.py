@@ -22,7 +22,7 @@ from ..sources.zod import ZodSource
 from .hub import MANIFEST_NAME, OUTPUT_NAMES, assemble
 from ..hashing import sha256_file
 from .manifest import write_atomic
-from .work import PLAN_NAME, WORK_DIR, BuildError, BuildPlan, BuildWorkers, make_plan, run_batches
+from .work import PLAN_NAME, WORK_DIR, BatchContext, BuildError, BuildPlan, BuildWorkers, make_plan, run_batches
 from .zod_sam import zod_sam_features
 
 EMBEDDED_FRAMES = 8
@@ -144,25 +144,26 @@ def build_zod(
         raise BuildError(f"--shard must be I/N with 0 <= I < N, got {shard[0]}/{shard[1]}")
     if num_proc < 1:
         raise BuildError(f"--num-proc must be >= 1, got {num_proc}")
-    source = ZodSource(zod_root, config.source, config.lidar)
-    frame_ids, split_mode = plan_frames(source, frames)
-    if not frame_ids:
-        raise BuildError("no frames to build (empty frame list or tree)")
-    plan = make_plan(config, frame_ids, geometries, split_mode=split_mode, synthetic=synthetic, batch_frames=batch_frames)
-    checkpoint = config.predictor.sam_checkpoint if config.predictor.backend == "sam" else None
-    weights = {checkpoint: sha256_file(checkpoint)} if checkpoint and Path(checkpoint).is_file() else {}
-    plan = replace(plan, inputs=_index_inputs(zod_root, config), weights=weights)
-    plan = _prepare_output(out, plan, resume=resume, overwrite=overwrite)
-    if plan is None:
-        return json.loads((out / "build_report.json").read_text(encoding="utf-8"))
-    batches = plan.shard_batches(*shard) if shard else plan.batches()
-    schema = zod_sam_features().arrow_schema
-    with BuildWorkers(plan, zod_root, out / WORK_DIR, schema, num_proc=num_proc) as workers:
-        run_batches(workers, batches, on_progress=progress(sum(map(len, batches))))
+    with BuildWorkers(num_proc, uses_torch=config.predictor.backend == "sam") as workers:  # they start while we plan
+        source = ZodSource(zod_root, config.source, config.lidar)
+        frame_ids, split_mode = plan_frames(source, frames)
+        if not frame_ids:
+            raise BuildError("no frames to build (empty frame list or tree)")
+        plan = make_plan(config, frame_ids, geometries, split_mode=split_mode, synthetic=synthetic, batch_frames=batch_frames)
+        checkpoint = config.predictor.sam_checkpoint if config.predictor.backend == "sam" else None
+        weights = {checkpoint: sha256_file(checkpoint)} if checkpoint and Path(checkpoint).is_file() else {}
+        plan = replace(plan, inputs=_index_inputs(zod_root, config), weights=weights)
+        plan = _prepare_output(out, plan, resume=resume, overwrite=overwrite)
+        if plan is None:
+            return json.loads((out / "build_report.json").read_text(encoding="utf-8"))
+        batches = plan.shard_batches(*shard) if shard else plan.batches()
+        work = out / WORK_DIR
+        context = BatchContext(str(work / PLAN_NAME), str(zod_root), str(work), zod_sam_features().arrow_schema)
+        run_batches(workers, context, batches, on_progress=progress(sum(map(len, batches))))
         if shard is not None:
             return None
-        report = assemble(out, plan, [out / WORK_DIR], plan.inputs, map_tasks=workers.map)
-    shutil.rmtree(out / WORK_DIR)
+        report = assemble(out, plan, [work], plan.inputs, map_tasks=workers.map)
+    shutil.rmtree(work)
     return report
 
 

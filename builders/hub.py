@@ -186,11 +186,11 @@ def assemble(
         shutil.rmtree(out / name, ignore_errors=True)
     tasks = [(geometry, split, task) for geometry in plan.geometries for split, task in _shard_tasks(out, geometry, batches, splits)]
     nbytes = {g: {s: 0 for s in SPLITS if counts[s]} for g in plan.geometries}
-    sizes, outputs = dict.fromkeys(plan.geometries, 0), []
-    for (geometry, split, _), (path, size) in zip(tasks, map_tasks(write_shard, [task for _, _, task in tasks])):
-        nbytes[geometry][split] += size
-        sizes[geometry] += Path(path).stat().st_size
-        outputs.append(Path(path).relative_to(out).as_posix())
+    sizes, shard_digests = dict.fromkeys(plan.geometries, 0), {}
+    for (geometry, split, _), shard in zip(tasks, map_tasks(write_shard, [task for _, _, task in tasks])):
+        nbytes[geometry][split] += shard.nbytes
+        sizes[geometry] += shard.size
+        shard_digests[Path(shard.path).relative_to(out).as_posix()] = shard.sha256
     figures = []
     for frame_id in plan.figure_frames:
         for work in work_dirs:
@@ -211,7 +211,7 @@ def assemble(
     }
     write_atomic(out / REPORT_NAME, dump_json(report))
     write_atomic(out / "README.md", _render_card(plan, counts, nbytes, sizes, table, figures, len(skipped), len(built)).encode("utf-8"))
-    outputs += figures + [REPORT_NAME, "README.md"]
+    outputs = {**shard_digests, **hash_outputs(out, figures + [REPORT_NAME, "README.md"])}
     inputs = dict(input_digests_extra or {})
     for record in built.values():
         inputs.update(record["inputs"])
@@ -228,7 +228,7 @@ def assemble(
         "threads": thread_counts(uses_torch=config.predictor.backend == "sam"),
         "inputs": dict(sorted(inputs.items())),
         "weights": dict(sorted(plan.weights.items())),
-        "outputs": hash_outputs(out, outputs),
+        "outputs": dict(sorted(outputs.items())),
     }
     write_atomic(out / MANIFEST_NAME, dump_json(manifest))
     return report

@@ -4,20 +4,25 @@ A split of a config is cut into shards of ``ROWS_PER_SHARD`` rows in frame order
 :class:`ShardTask` that names the batch files holding its rows, so shards can be written in any order
 by any process (:func:`write_shard`) and the folder is the same. Row groups hold exactly
 ``ROW_GROUP_ROWS`` rows (the last one of a shard may be short), pages carry statistics for ``frame_id``
-only and no timestamps are written, so equal rows give equal bytes.
+only and no timestamps are written, so equal rows give equal bytes. Columns are zstd-compressed (level 1)
+except the PNG bytes.
 """
 
 from __future__ import annotations
 
+import io
 import math
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
+
+from ..hashing import sha256_file
 
 ROWS_PER_SHARD = 128
 ROW_GROUP_ROWS = 8
@@ -68,23 +73,48 @@ def shard_tasks(
 
 
 def _rows(task: ShardTask) -> Iterator[pa.Table]:
-    """The shard's rows, one table per source batch (memory-mapped, so nothing is held for long)."""
+    """The shard's rows, one table per source batch: zero-copy slices of the memory-mapped batch file."""
     for file, frame_ids in task.sources:
         with pa.memory_map(file, "r") as source:
             table = pa.ipc.open_file(source).read_all()
-        yield table.filter(pc.is_in(table.column("frame_id"), pa.array(frame_ids, pa.string())))
+        rows = np.flatnonzero(pc.is_in(table.column("frame_id"), pa.array(frame_ids, pa.string())).to_numpy(zero_copy_only=False))
+        runs = np.split(rows, np.flatnonzero(np.diff(rows) != 1) + 1)  # consecutive row indices
+        yield pa.concat_tables([table.slice(int(run[0]), len(run)) for run in runs if len(run)])
 
 
-def write_shard(task: ShardTask) -> tuple[str, int]:
-    """Write ``task``'s Parquet file (through a temporary name); returns (path, uncompressed bytes).
+def _codecs(schema: pa.Schema) -> dict[str, str]:
+    """Parquet leaf column path -> codec: zstd, except raw binary leaves (the PNG bytes).
 
-    The uncompressed bytes of the row groups are the dataset card's ``num_bytes``.
+    PNG bytes do not compress further: zstd on them took a third of a shard's write time for 0.2 % of
+    its size, while the LiDAR points shrink by 14 %.
     """
+    buffer = io.BytesIO()
+    pq.write_table(schema.empty_table(), buffer)
+    parquet_schema = pq.read_metadata(io.BytesIO(buffer.getvalue())).schema
+    leaves = [parquet_schema.column(i) for i in range(len(parquet_schema))]
+    return {c.path: "none" if c.physical_type == "BYTE_ARRAY" and c.logical_type.type == "NONE" else "zstd" for c in leaves}
+
+
+@dataclass(frozen=True)
+class WrittenShard:
+    """A written shard: its path, the uncompressed bytes of its row groups (the card's ``num_bytes``),
+    its size on disk and its sha256 (for the manifest, computed by the process that wrote it)."""
+
+    path: str
+    nbytes: int
+    size: int
+    sha256: str
+
+
+def write_shard(task: ShardTask) -> WrittenShard:
+    """Write ``task``'s Parquet file (through a temporary name, replaced into place when complete)."""
     path = Path(task.path)
     tmp = path.with_name(f".{path.name}.tmp")
     rest = task.schema.empty_table()  # rows short of a full row group
+    codecs = _codecs(task.schema)
+    levels = {path: 1 for path, codec in codecs.items() if codec == "zstd"}
     with pq.ParquetWriter(
-        tmp, task.schema, compression="zstd", compression_level=1, use_dictionary=False, write_statistics=["frame_id"]
+        tmp, task.schema, compression=codecs, compression_level=levels, use_dictionary=False, write_statistics=["frame_id"]
     ) as writer:
         for table in _rows(task):
             buffered = pa.concat_tables([rest, table])
@@ -96,5 +126,6 @@ def write_shard(task: ShardTask) -> tuple[str, int]:
             writer.write_table(rest)
     metadata = pq.read_metadata(tmp)
     nbytes = sum(metadata.row_group(i).total_byte_size for i in range(metadata.num_row_groups))
+    digest = sha256_file(tmp)
     os.replace(tmp, path)
-    return task.path, nbytes
+    return WrittenShard(task.path, nbytes, path.stat().st_size, digest)

@@ -11,7 +11,9 @@ Layout under ``<OUT>/_work/``:
 - ``figures/<frame>.png``: pipeline figures of the first few planned frames.
 
 Batches are a function of the plan only, so results do not depend on ``--num-proc`` or ``--shard``;
-:mod:`.hub` turns the batch files into the final dataset folder.
+:mod:`.hub` turns the batch files into the final dataset folder. :class:`BuildWorkers` runs the batch
+tasks (and then the Parquet shard tasks) on forkserver processes that import neither ``datasets`` nor,
+for box and GrabCut builds, torch.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import io
 import json
 import multiprocessing
 import os
+import threading
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -202,88 +205,133 @@ class BatchWorker:
         return len(batch)
 
 
-_WORKER_ARGS: tuple | None = None  # BatchWorker arguments of this process's build (set by BuildWorkers)
-_WORKER: BatchWorker | None = None
+@dataclass(frozen=True)
+class BatchContext:
+    """What a worker process needs to run batches of one build; sent along with every batch task.
+
+    Attributes:
+        plan_file: the build's ``plan.json`` (read once per worker).
+        zod_root: the ZOD tree.
+        work: the build's work folder.
+        schema: the Arrow schema of the rows (``zod_sam_features().arrow_schema``, made by the caller
+            so that workers need not import ``datasets``).
+    """
+
+    plan_file: str
+    zod_root: str
+    work: str
+    schema: pa.Schema
 
 
-def _set_worker_args(args: tuple | None, threads: int | None = None) -> None:
-    """Configure this process for a build: BatchWorker arguments and, in worker processes, thread counts."""
-    global _WORKER_ARGS, _WORKER
-    _WORKER_ARGS, _WORKER = args, None
-    if threads is not None:
-        import cv2
-
-        cv2.setNumThreads(threads)
-        if args[0].build_config.predictor.backend == "sam":  # only SAM needs torch: box/GrabCut workers never import it
-            import torch
-
-            torch.set_num_threads(threads)
+_WORKER: tuple[BatchContext, BatchWorker] | None = None  # this process's worker and the context it serves
 
 
-def _run_batch(batch: tuple[str, ...]) -> int:
-    """Process one batch with this process's BatchWorker, made on first use.
+def _run_batch(task: tuple[BatchContext, tuple[str, ...]]) -> int:
+    """Process one batch with this process's BatchWorker, made on first use of its context.
 
-    Made here rather than in the pool initializer: an initializer that raises (say, an unreadable SAM
+    Made here rather than in a pool initializer: an initializer that raises (say, an unreadable SAM
     checkpoint) makes ``multiprocessing.Pool`` restart the worker forever, an exception here reaches
     the caller.
     """
     global _WORKER
-    if _WORKER is None:
-        assert _WORKER_ARGS is not None, "BuildWorkers not entered"
-        _WORKER = BatchWorker(*_WORKER_ARGS)
-    return _WORKER.run(batch)
+    context, batch = task
+    if _WORKER is None or _WORKER[0] != context:
+        plan = BuildPlan.from_file(Path(context.plan_file))
+        _WORKER = None  # release the previous predictor before loading the next
+        _WORKER = (context, BatchWorker(plan, context.zod_root, context.work, context.schema))
+    return _WORKER[1].run(batch)
+
+
+def _limit_threads(threads: int, uses_torch: bool) -> None:
+    """Pool initializer: split the CPUs between the workers (torch only imported when the build runs SAM)."""
+    import cv2
+
+    cv2.setNumThreads(threads)
+    if uses_torch:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
+#: Modules the forkserver imports once for all workers: the batch and shard code and the ZOD devkit
+#: (about 0.6 s to import). Not ``datasets``: workers do not need it.
+WORKER_PRELOAD = (__name__, f"{__package__}.parquet", "zod")
 
 
 class BuildWorkers:
     """Where a build's tasks run: ``num_proc`` forkserver processes, or this process when ``num_proc`` is 1.
 
-    A context manager; :meth:`map` and :meth:`map_unordered` run batch tasks (:func:`run_batches`) and
-    Parquet shard tasks (:func:`.hub.assemble`) on the same processes. Worker processes import this
-    module (and :mod:`.parquet`) but not ``datasets``, and split the CPUs' threads between them.
+    A context manager. Entering starts the worker processes in the background, so they start while
+    the caller plans the build; :meth:`map` and :meth:`map_unordered` wait for them and run batch
+    tasks (:func:`run_batches`) and Parquet shard tasks (:func:`.hub.assemble`) on the same processes.
+    ``uses_torch``: the build runs the SAM predictor (its workers set torch's thread count).
     """
 
-    def __init__(self, plan: BuildPlan, zod_root: str | Path, work: str | Path, schema: pa.Schema, *, num_proc: int = 1):
+    def __init__(self, num_proc: int = 1, *, uses_torch: bool = False):
         self.num_proc = num_proc
-        self.work = Path(work)
-        self._args = (plan, str(zod_root), str(work), schema)
+        self.uses_torch = uses_torch
         self._pool = None
+        self._starting: threading.Thread | None = None
+        self._start_error: BaseException | None = None
 
     def __enter__(self) -> "BuildWorkers":
-        if self.num_proc <= 1:
-            _set_worker_args(self._args)
-            return self
-        threads = max(1, (os.cpu_count() or 1) // self.num_proc)
-        context = multiprocessing.get_context("forkserver")  # fork after pyarrow/torch threads can deadlock
-        context.set_forkserver_preload([__name__, f"{__package__}.parquet"])
-        self._pool = context.Pool(self.num_proc, initializer=_set_worker_args, initargs=(self._args, threads))
+        if self.num_proc > 1:
+            self._starting = threading.Thread(target=self._start, name="zod-sam-workers", daemon=True)
+            self._starting.start()
         return self
 
+    def _start(self) -> None:
+        threads = max(1, (os.cpu_count() or 1) // self.num_proc)
+        context = multiprocessing.get_context("forkserver")  # fork after pyarrow/torch/tqdm threads can deadlock
+        context.set_forkserver_preload(list(WORKER_PRELOAD))
+        try:
+            self._pool = context.Pool(self.num_proc, initializer=_limit_threads, initargs=(threads, self.uses_torch))
+        except BaseException as error:  # re-raised in the caller's thread by _ready
+            self._start_error = error
+
+    def _ready(self):
+        if self._starting is not None:
+            self._starting.join()
+            self._starting = None
+        if self._start_error is not None:
+            raise self._start_error
+        return self._pool
+
     def __exit__(self, *exc) -> None:
-        if self._pool is None:
-            _set_worker_args(None)
-        else:
+        global _WORKER
+        if self.num_proc <= 1:
+            _WORKER = None  # free this process's predictor
+            return
+        if self._starting is not None:
+            self._starting.join()
+        if self._pool is not None:
             self._pool.terminate() if exc[0] is not None else self._pool.close()
             self._pool.join()
             self._pool = None
 
     def map(self, function: Callable, tasks: Iterable) -> Iterator:
         """``function`` over ``tasks``, results in task order."""
-        return map(function, tasks) if self._pool is None else self._pool.imap(function, tasks)
+        return map(function, tasks) if self.num_proc <= 1 else self._ready().imap(function, tasks)
 
     def map_unordered(self, function: Callable, tasks: Iterable) -> Iterator:
         """``function`` over ``tasks``, results as they finish."""
-        return map(function, tasks) if self._pool is None else self._pool.imap_unordered(function, tasks)
+        return map(function, tasks) if self.num_proc <= 1 else self._ready().imap_unordered(function, tasks)
 
 
 def run_batches(
-    workers: BuildWorkers, batches: Sequence[tuple[str, ...]], *, on_progress: Callable[[int], None] = lambda frames: None
+    workers: BuildWorkers,
+    context: BatchContext,
+    batches: Sequence[tuple[str, ...]],
+    *,
+    on_progress: Callable[[int], None] = lambda frames: None,
 ) -> None:
-    """Process ``batches`` (skipping committed ones) on ``workers``, each process with its own predictor.
+    """Process ``batches`` of ``context``'s build (skipping committed ones) on ``workers``.
 
-    ``on_progress(frames)`` is called in this process after each committed batch.
+    Each process has its own predictor. ``on_progress(frames)`` is called in this process after each
+    committed batch.
     """
-    finished = done_batches(workers.work)
+    finished = done_batches(Path(context.work))
     todo = [b for b in batches if batch_stem(b) not in finished]
     on_progress(sum(len(b) for b in batches) - sum(len(b) for b in todo))
-    for frames in workers.map_unordered(_run_batch, todo):
+    for frames in workers.map_unordered(_run_batch, [(context, b) for b in todo]):
         on_progress(frames)

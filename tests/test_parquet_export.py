@@ -13,6 +13,7 @@ import pytest
 from zod_sam_dataset.builders.examples import examples_table
 from zod_sam_dataset.builders.parquet import ROW_GROUP_ROWS, shard_tasks, write_shard
 from zod_sam_dataset.builders.zod_sam import zod_sam_features
+from zod_sam_dataset.hashing import sha256_file
 from zod_sam_dataset.pipeline import annotate_frame, render_examples
 from zod_sam_dataset.predictors import make_predictor
 from zod_sam_dataset.sources.zod import ZodSource
@@ -78,14 +79,19 @@ def test_shards_are_independent_tasks(examples, tmp_path):
     reversed_results = [write_shard(t) for t in reversed(tasks["reversed"])]
     with multiprocessing.get_context("forkserver").Pool(2) as pool:
         pool_results = pool.map(write_shard, tasks["pool"])
-    assert [Path(p).name for p, _ in results] == ["train-00000-of-00002.parquet", "train-00001-of-00002.parquet"]
+    assert [Path(r.path).name for r in results] == ["train-00000-of-00002.parquet", "train-00001-of-00002.parquet"]
     assert _folder_bytes(folders["in_order"]) == _folder_bytes(folders["reversed"]) == _folder_bytes(folders["pool"])
-    assert [n for _, n in results] == [n for _, n in pool_results] == [n for _, n in reversed(reversed_results)]
+    summary = [[(r.nbytes, r.size, r.sha256) for r in rs] for rs in (results, pool_results, reversed_results[::-1])]
+    assert summary[0] == summary[1] == summary[2]
     read_ids = []
-    for path, nbytes in results:
-        metadata = pq.read_metadata(path)
+    for result in results:
+        metadata = pq.read_metadata(result.path)
         assert [metadata.row_group(i).num_rows for i in range(metadata.num_row_groups)] in ([ROW_GROUP_ROWS, 2], [ROW_GROUP_ROWS])
-        assert nbytes == sum(metadata.row_group(i).total_byte_size for i in range(metadata.num_row_groups))
-        read_ids += pq.read_table(path, columns=["frame_id"]).column("frame_id").to_pylist()
+        assert result.nbytes == sum(metadata.row_group(i).total_byte_size for i in range(metadata.num_row_groups))
+        assert result.size == Path(result.path).stat().st_size and result.sha256 == sha256_file(result.path)
+        codecs = {metadata.row_group(0).column(i).path_in_schema: metadata.row_group(0).column(i).compression for i in range(metadata.num_columns)}
+        assert codecs["image.bytes"] == codecs["camera_label.bytes"] == "UNCOMPRESSED"  # PNG: already compressed
+        assert codecs["lidar_points.list.element.list.element"] == codecs["frame_id"] == "ZSTD"
+        read_ids += pq.read_table(result.path, columns=["frame_id"]).column("frame_id").to_pylist()
     assert read_ids == ids
     assert not list(tmp_path.rglob(".*.tmp"))

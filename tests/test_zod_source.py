@@ -59,15 +59,28 @@ def _frame_dir(root: Path, frame_id: str) -> Path:
     return root / "single_frames" / frame_id
 
 
-def test_corrupt_jpeg_names_the_file(tree, tmp_path):
+@pytest.mark.parametrize("keep", [200, 0.5, -2], ids=["header-only", "half", "no-end-marker"])
+def test_corrupt_jpeg_names_the_file(tree, tmp_path, keep):
     root = _copy(tree, tmp_path)
     source = ZodSource(root, MINI)
     frame_id = source.frame_ids()[0]
     jpeg = next((_frame_dir(root, frame_id) / "camera_front_blur").glob("*.jpg"))
-    jpeg.write_bytes(jpeg.read_bytes()[:200])
+    data = jpeg.read_bytes()
+    jpeg.write_bytes(data[: int(len(data) * keep) if isinstance(keep, float) else keep])
     with pytest.raises(FrameError) as info:
         source.read(frame_id)
     assert frame_id in str(info.value) and jpeg.name in str(info.value)
+
+
+def test_camera_pixels_equal_the_devkit_read(tree):
+    from zod import ZodFrames
+    from zod.constants import Anonymization, Camera
+
+    frames = ZodFrames(str(tree), version="mini", mp=False)
+    source = ZodSource(tree, MINI)
+    for frame_id in source.frame_ids()[:3]:
+        camera = frames[frame_id].info.get_key_camera_frame(anonymization=Anonymization.BLUR, camera=Camera.FRONT)
+        np.testing.assert_array_equal(source.read(frame_id, with_lidar=False).image, camera.read())
 
 
 @pytest.mark.parametrize("name", ["metadata.json", "calibration.json", "annotations/object_detection.json"])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from ..config import LidarConfig, ZodSourceConfig
@@ -21,6 +22,27 @@ def _devkit():
     from zod.constants import AnnotationProject, Anonymization, Camera, Lidar
 
     return ZodFrames, AnnotationProject, Anonymization, Camera, Lidar
+
+
+_JPEG_END = b"\xff\xd9"
+
+
+def decode_camera_image(path: str) -> np.ndarray:
+    """The camera JPEG at ``path`` as (H, W, 3) uint8 RGB, decoded by OpenCV.
+
+    The same pixels as the devkit's ``CameraFrame.read`` (PIL; tested), in half the time and with a
+    third of the memory traffic (PIL fills its own 4-byte-per-pixel image and copies it twice), which
+    is what let two build processes scale. EXIF orientation is ignored, as PIL does. Raises ValueError
+    for a truncated file (no end-of-image marker: libjpeg would grey-fill the rest with a warning) and
+    for one OpenCV cannot decode.
+    """
+    data = Path(path).read_bytes()
+    if data.rstrip(b"\x00")[-2:] != _JPEG_END:
+        raise ValueError("truncated JPEG (no end-of-image marker)")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR_RGB | cv2.IMREAD_IGNORE_ORIENTATION)
+    if image is None:
+        raise ValueError("not a decodable JPEG image")
+    return image
 
 
 class ZodSource:
@@ -63,7 +85,8 @@ class ZodSource:
             camera_frame = info.get_key_camera_frame(anonymization=anonymization, camera=Camera.FRONT)
         except Exception as error:
             raise FrameError(frame_id, f"no key front-camera frame ({error})") from None
-        image = self._guarded(frame_id, camera_frame.filepath, "camera image", camera_frame.read, files)
+        path = camera_frame.filepath
+        image = self._guarded(frame_id, path, "camera image", lambda: decode_camera_image(path), files)
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise FrameError(frame_id, f"camera image must be 8-bit RGB, got shape {image.shape} {image.dtype}", camera_frame.filepath)
 
