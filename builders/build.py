@@ -11,6 +11,7 @@ import json
 import os
 import shutil
 import tempfile
+from contextlib import nullcontext
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -122,6 +123,7 @@ def build_zod(
     overwrite: bool = False,
     batch_frames: int = 4,
     progress: Callable[[int], Callable[[int], None]] = lambda total: (lambda frames: None),
+    workers: BuildWorkers | None = None,
 ) -> dict | None:
     """Build ZOD-SAM from ``zod_root`` into ``out``; returns the build report (None for a shard build).
 
@@ -134,6 +136,8 @@ def build_zod(
         resume: continue an interrupted build of the same plan.
         overwrite: replace whatever our outputs ``out`` holds.
         progress: ``progress(total_frames)`` returns the per-batch callback ``update(frames_done)``.
+        workers: :class:`.work.BuildWorkers` the caller has already entered (the CLI starts them before
+            importing this module); None starts ``num_proc`` workers here.
 
     Raises:
         BuildError: bad output folder, incompatible plan, bad shard spec.
@@ -144,7 +148,8 @@ def build_zod(
         raise BuildError(f"--shard must be I/N with 0 <= I < N, got {shard[0]}/{shard[1]}")
     if num_proc < 1:
         raise BuildError(f"--num-proc must be >= 1, got {num_proc}")
-    with BuildWorkers(num_proc, uses_torch=config.predictor.backend == "sam") as workers:  # they start while we plan
+    started_here = BuildWorkers(num_proc, uses_torch=config.predictor.backend == "sam") if workers is None else None
+    with started_here or nullcontext(workers) as workers:  # workers started here come up while we plan
         source = ZodSource(zod_root, config.source, config.lidar)
         frame_ids, split_mode = plan_frames(source, frames)
         if not frame_ids:

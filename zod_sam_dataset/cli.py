@@ -106,24 +106,28 @@ def cmd_build_zod(args: argparse.Namespace) -> int:
         frames = None
     else:
         frames = read_frame_list(args.frames)
-    from .builders.build import build_zod, embedded_zod_root  # heavy (torch): only once the input is checked
+    from .builders.work import BuildWorkers  # light: the workers start while the heavy modules below import
 
-    zod_root = embedded_zod_root() if synthetic else Path(args.zod_root)
-    geometries = GEOMETRIES if args.geometry == "all" else (args.geometry,)
-    report = build_zod(
-        args.out,
-        config,
-        zod_root=zod_root,
-        frames=frames,
-        geometries=geometries,
-        synthetic=synthetic,
-        num_proc=args.num_proc,
-        shard=args.shard,
-        resume=args.resume,
-        overwrite=args.overwrite,
-        batch_frames=args.batch_frames,
-        progress=_tqdm_progress,
-    )
+    with BuildWorkers(args.num_proc, uses_torch=config.predictor.backend == "sam") as workers:
+        from .builders.build import build_zod, embedded_zod_root  # heavy: only once the input is checked
+
+        zod_root = embedded_zod_root() if synthetic else Path(args.zod_root)
+        geometries = GEOMETRIES if args.geometry == "all" else (args.geometry,)
+        report = build_zod(
+            args.out,
+            config,
+            zod_root=zod_root,
+            frames=frames,
+            geometries=geometries,
+            synthetic=synthetic,
+            num_proc=args.num_proc,
+            shard=args.shard,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            batch_frames=args.batch_frames,
+            progress=_tqdm_progress,
+            workers=workers,
+        )
     if report is None:
         index, count = args.shard
         print(f"shard {index}/{count} built into {args.out}; combine all shards with: zod-sam merge OUT SHARD_DIR...")
