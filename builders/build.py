@@ -23,7 +23,7 @@ from ..sources.zod import ZodSource
 from .hub import MANIFEST_NAME, OUTPUT_NAMES, assemble
 from ..hashing import sha256_file
 from .manifest import write_atomic
-from .work import PLAN_NAME, WORK_DIR, BatchContext, BuildError, BuildPlan, BuildWorkers, make_plan, run_batches
+from .work import DEFAULT_BATCH_FRAMES, PLAN_NAME, WORK_DIR, BatchContext, BuildError, BuildPlan, BuildWorkers, make_plan, run_batches
 from .zod_sam import zod_sam_features
 
 EMBEDDED_FRAMES = 8
@@ -121,7 +121,7 @@ def build_zod(
     shard: tuple[int, int] | None = None,
     resume: bool = False,
     overwrite: bool = False,
-    batch_frames: int = 4,
+    batch_frames: int = DEFAULT_BATCH_FRAMES,
     progress: Callable[[int], Callable[[int], None]] = lambda total: (lambda frames: None),
     workers: BuildWorkers | None = None,
 ) -> dict | None:

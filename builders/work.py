@@ -39,6 +39,10 @@ from .figures import encode_png, pipeline_figure
 from .manifest import build_fingerprint, dump_json, write_atomic
 
 WORK_DIR = "_work"
+#: Frames per committed batch: the resume unit and a process's unit of work. Small, so that little work
+#: is redone after a kill and the processes end together (the last batch runs alone); the per-batch
+#: cost (two Arrow files and a record) is small next to a frame's.
+DEFAULT_BATCH_FRAMES = 2
 PLAN_NAME = "plan.json"
 FIGURE_FRAMES = 3
 
@@ -106,7 +110,7 @@ class BuildPlan:
 
 
 def make_plan(
-    config: ZodBuildConfig, frame_ids: Iterable[str], geometries: Sequence[str], *, split_mode: str, synthetic: bool, batch_frames: int = 4
+    config: ZodBuildConfig, frame_ids: Iterable[str], geometries: Sequence[str], *, split_mode: str, synthetic: bool, batch_frames: int = DEFAULT_BATCH_FRAMES
 ) -> BuildPlan:
     """A :class:`BuildPlan` for ``frame_ids`` (sorted and de-duplicated)."""
     if batch_frames < 1:

@@ -124,8 +124,8 @@ def cmd_build_zod(args: argparse.Namespace) -> int:
             shard=args.shard,
             resume=args.resume,
             overwrite=args.overwrite,
-            batch_frames=args.batch_frames,
             progress=_tqdm_progress,
+            **({"batch_frames": args.batch_frames} if args.batch_frames else {}),
             workers=workers,
         )
     if report is None:
@@ -196,7 +196,7 @@ def _add_build_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--geometry", choices=(*GEOMETRIES, "all"), default="all", help="configs to write (default all)")
     parser.add_argument("--num-proc", type=_positive, default=1, help="worker processes, each with its own predictor")
     parser.add_argument("--shard", type=_shard, help="I/N: build only shard I of N (combine with 'zod-sam merge')")
-    parser.add_argument("--batch-frames", type=_positive, default=4, help="frames per committed batch (resume unit)")
+    parser.add_argument("--batch-frames", type=_positive, help="frames per committed batch (resume unit; default 2)")
     parser.add_argument("--resume", action="store_true", help="continue an interrupted build")
     parser.add_argument("--overwrite", action="store_true", help="replace the output folder's build")
 
