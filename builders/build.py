@@ -19,11 +19,21 @@ from pathlib import Path
 from ..config import ZodBuildConfig
 from ..pipeline import GEOMETRIES
 from ..splits import curated_frame_ids
-from ..sources.zod import ZodSource
 from .hub import MANIFEST_NAME, OUTPUT_NAMES, assemble
 from ..hashing import sha256_file
 from .manifest import write_atomic
-from .work import DEFAULT_BATCH_FRAMES, PLAN_NAME, WORK_DIR, BatchContext, BuildError, BuildPlan, BuildWorkers, make_plan, run_batches
+from .work import (
+    DEFAULT_BATCH_FRAMES,
+    PLAN_NAME,
+    WORK_DIR,
+    BatchContext,
+    BuildError,
+    BuildPlan,
+    BuildWorkers,
+    list_frame_ids,
+    make_plan,
+    run_batches,
+)
 from .zod_sam import zod_sam_features
 
 EMBEDDED_FRAMES = 8
@@ -68,12 +78,12 @@ def _index_inputs(zod_root: Path, config: ZodBuildConfig) -> dict[str, str]:
     return {name: sha256_file(path)} if path.is_file() else {}
 
 
-def plan_frames(source: ZodSource, frames: str | Sequence[str] | None) -> tuple[list[str], str]:
-    """Frame ids and split mode: ``"curated"`` -> the shipped lists; a sequence -> those ids; None -> the tree."""
+def plan_frames(tree_ids: Sequence[str], frames: str | Sequence[str] | None) -> tuple[list[str], str]:
+    """Frame ids and split mode: ``"curated"`` -> the shipped lists; a sequence -> those ids; None -> ``tree_ids``."""
     if frames == "curated":
         return curated_frame_ids(), "curated"
     if frames is None:
-        return source.frame_ids(), "stratified"
+        return list(tree_ids), "stratified"
     return list(frames), "stratified"
 
 
@@ -150,8 +160,8 @@ def build_zod(
         raise BuildError(f"--num-proc must be >= 1, got {num_proc}")
     started_here = BuildWorkers(num_proc, uses_torch=config.predictor.backend == "sam") if workers is None else None
     with started_here or nullcontext(workers) as workers:  # workers started here come up while we plan
-        source = ZodSource(zod_root, config.source, config.lidar)
-        frame_ids, split_mode = plan_frames(source, frames)
+        tree_ids = workers.call(list_frame_ids, str(zod_root), config.source)  # a worker has the devkit loaded
+        frame_ids, split_mode = plan_frames(tree_ids, frames)
         if not frame_ids:
             raise BuildError("no frames to build (empty frame list or tree)")
         plan = make_plan(config, frame_ids, geometries, split_mode=split_mode, synthetic=synthetic, batch_frames=batch_frames)

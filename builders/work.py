@@ -29,7 +29,7 @@ from pathlib import Path
 
 import pyarrow as pa
 
-from ..config import ZodBuildConfig, canonical_json, parse_config
+from ..config import ZodBuildConfig, ZodSourceConfig, canonical_json, parse_config
 from ..hashing import sha256_file
 from ..predictors import make_predictor
 from ..sources.zod import ZodSource
@@ -246,6 +246,14 @@ def _run_batch(task: tuple[BatchContext, tuple[str, ...]]) -> int:
     return _WORKER[1].run(batch)
 
 
+def list_frame_ids(zod_root: str, source: ZodSourceConfig) -> list[str]:
+    """The tree's sorted frame ids through the devkit; raises SourceError for a missing or bad index.
+
+    A task, so that the main process of a multi-process build need not import the devkit itself.
+    """
+    return ZodSource(Path(zod_root), source).frame_ids()
+
+
 def _limit_threads(threads: int, uses_torch: bool) -> None:
     """Pool initializer: split the CPUs between the workers (torch only imported when the build runs SAM)."""
     import cv2
@@ -308,10 +316,14 @@ class BuildWorkers:
             return
         if self._starting is not None:
             self._starting.join()
-        if self._pool is not None:
-            self._pool.terminate() if exc[0] is not None else self._pool.close()
+        if self._pool is not None:  # every result is in: stop the idle workers, as Pool's own __exit__ does
+            self._pool.terminate()
             self._pool.join()
             self._pool = None
+
+    def call(self, function: Callable, *args):
+        """``function(*args)`` in a worker process (in this one when ``num_proc`` is 1); its exception is raised here."""
+        return function(*args) if self.num_proc <= 1 else self._ready().apply(function, args)
 
     def map(self, function: Callable, tasks: Iterable) -> Iterator:
         """``function`` over ``tasks``, results in task order."""

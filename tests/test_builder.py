@@ -273,3 +273,12 @@ def test_a_worker_that_cannot_start_fails_the_build(small_build_config, small_zo
     with pytest.raises(CheckpointError, match="sam_vit_b.pth"):
         build_zod(tmp_path / "out", config, zod_root=root, num_proc=2)
     assert (tmp_path / "out" / "_work" / "plan.json").is_file()  # nothing built: resumable once fixed
+
+
+@pytest.mark.parametrize("num_proc", [1, 2])
+def test_a_missing_index_is_a_source_error_whatever_the_process_count(small_build_config, tmp_path, num_proc):
+    from zod_sam_dataset.sources.zod import SourceError
+
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SourceError, match="trainval-frames-mini.json"):
+        build_zod(tmp_path / "out", small_build_config, zod_root=tmp_path / "empty", frames=None, num_proc=num_proc)
