@@ -32,9 +32,9 @@ def decode_camera_image(path: str) -> np.ndarray:
 
     The same pixels as the devkit's ``CameraFrame.read`` (PIL; tested), in half the time and with a
     third of the memory traffic (PIL fills its own 4-byte-per-pixel image and copies it twice), which
-    is what let two build processes scale. EXIF orientation is ignored, as PIL does. Raises ValueError
-    for a truncated file (no end-of-image marker: libjpeg would grey-fill the rest with a warning) and
-    for one OpenCV cannot decode.
+    counts twice when build processes share the memory bus. EXIF orientation is ignored, as PIL does.
+    Raises ValueError for a truncated file (no end-of-image marker: libjpeg would grey-fill the rest
+    with a warning) and for one OpenCV cannot decode.
     """
     data = Path(path).read_bytes()
     if data.rstrip(b"\x00")[-2:] != _JPEG_END:
