@@ -111,7 +111,7 @@ def _read_pil(path: Path) -> torch.Tensor:
     """(C, H, W) uint8, decoded as ``datasets`` decodes an Image cell (PIL) and laid out as its torch format."""
     with Image.open(path) as image:
         array = np.asarray(image)
-    return torch.from_numpy(np.ascontiguousarray((array[:, :, None] if array.ndim == 2 else array).transpose(2, 0, 1)))
+    return torch.from_numpy((array[:, :, None] if array.ndim == 2 else array).transpose(2, 0, 1).copy())  # writable, C order
 
 
 READERS = {"pil": _read_pil, "opencv": lambda path: png_to_tensor(path.read_bytes())}
