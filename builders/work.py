@@ -152,8 +152,7 @@ def _relative_to(path: str | None, root: Path) -> str | None:
 class BatchWorker:
     """Processes batches of one plan: owns a :class:`ZodSource` and its own predictor (one per process).
 
-    ``schema`` is the Arrow schema of the rows (``zod_sam_features().arrow_schema``, made by the caller
-    so that workers need not import ``datasets``).
+    ``schema``: the Arrow schema of the rows (see :class:`BatchContext`).
     """
 
     def __init__(self, plan: BuildPlan, zod_root: str | Path, work: str | Path, schema: pa.Schema):

@@ -30,9 +30,9 @@ _JPEG_END = b"\xff\xd9"
 def decode_camera_image(path: str) -> np.ndarray:
     """The camera JPEG at ``path`` as (H, W, 3) uint8 RGB, decoded by OpenCV.
 
-    The same pixels as the devkit's ``CameraFrame.read`` (PIL; tested), in half the time and with a
-    third of the memory traffic (PIL fills its own 4-byte-per-pixel image and copies it twice), which
-    counts twice when build processes share the memory bus. EXIF orientation is ignored, as PIL does.
+    The same pixels as the devkit's ``CameraFrame.read`` (PIL; tested), in half the time (43 vs 81 ms
+    for 3848x2168); it writes one 25 MB array where PIL fills its own 4-byte-per-pixel image and copies
+    it twice (about 80 MB), which counts when build processes share the memory bus. EXIF orientation is ignored, as PIL does.
     Raises ValueError for a truncated file (no end-of-image marker: libjpeg would grey-fill the rest
     with a warning) and for one OpenCV cannot decode.
     """
