@@ -2,11 +2,11 @@
 
 Prints one JSON object. Usage:
 
-    python benchmarks/bench_eval.py [--frames 48] [--image-size 1924x1084] [--repeats 3] [--model-size 128]
+    python benchmarks/bench_eval.py [--frames 96] [--image-size 1924x1084] [--repeats 9] [--model-size 128]
     python benchmarks/bench_eval.py --dataset OUT --split test   # an existing build
 
 Without ``--dataset`` it writes a synthetic ZOD tree and builds ``frames-384`` (384x384 labels) with the
-box predictor (not timed). Then, on the split's frames, medians of ``repeats`` interleaved runs:
+box predictor (not timed). Then, on the split's frames, ``repeats`` interleaved runs of four steps:
 
 - ``decode_only_s``: reading and decoding every prediction PNG once, one after the other (the floor);
   ``score_predictions_s``: :func:`zod_sam_dataset.evaluation.run.score_predictions` (reads and checks
@@ -17,9 +17,11 @@ box predictor (not timed). Then, on the split's frames, medians of ``repeats`` i
   ``model_overhead_ratio`` = score / bare <= 1.1. The model runs at ``--model-size`` so that a CPU run
   stays short; the labels stay 384x384.
 
-Each time is also given in this process's CPU time (``*_cpu_s``, ``*_ratio_cpu``), steadier than the wall
-clock on a shared machine; the CPU ratio of the predictions route shows the work (it decodes the targets
-too), the wall-clock one how much of it the decoding threads hide.
+Each ratio is given as the median of the per-repeat ratios (the two steps of a pair ran back to back,
+under the same load: on a shared machine the load changes more between repeats than within one), their
+range, and the ratio of the two steps' best runs. Each time is also given in this process's CPU time
+(``*_cpu_s``, ``*_ratio_cpu``); the CPU ratio of the predictions route shows the work (it decodes the
+targets too), the wall-clock one how much of it the decoding threads hide.
 """
 
 from __future__ import annotations
@@ -97,9 +99,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dataset", help="an existing build folder (default: build one)")
     parser.add_argument("--split", default="train")
-    parser.add_argument("--frames", type=int, default=48, help="synthetic frames to build")
+    parser.add_argument("--frames", type=int, default=96, help="synthetic frames to build (about half go to the train split)")
     parser.add_argument("--image-size", default="1924x1084", help="WxH of the synthetic camera images")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--model-size", type=int, default=128, help="clft_tiny input side")
     parser.add_argument("--batch-size", type=int, default=8)
     args = parser.parse_args()
@@ -137,6 +139,14 @@ def main() -> None:
                 runs[f"{name}_s"].append(wall)
                 runs[f"{name}_cpu_s"].append(cpu)
     medians = {name: statistics.median(values) for name, values in runs.items()}
+
+    def ratio(numerator: str, denominator: str, clock: str) -> dict:
+        """Median and spread of the per-repeat ratios (the two steps ran back to back, under the same
+        load), and the ratio of the two best runs."""
+        pairs = sorted(n / d for n, d in zip(runs[f"{numerator}_{clock}"], runs[f"{denominator}_{clock}"]))
+        best = min(runs[f"{numerator}_{clock}"]) / min(runs[f"{denominator}_{clock}"])
+        return {"median": round(statistics.median(pairs), 3), "range": [round(pairs[0], 3), round(pairs[-1], 3)], "best_runs": round(best, 3)}
+
     print(json.dumps({
         "frames": len(data.frame_ids),
         "label_size": list(data.size),
@@ -146,11 +156,11 @@ def main() -> None:
         "repeats": args.repeats,
         "medians": {name: round(value, 4) for name, value in medians.items()},
         "runs": {name: [round(v, 4) for v in values] for name, values in runs.items()},
-        "predictions_speed_ratio": round(medians["decode_only_s"] / medians["score_predictions_s"], 3),
-        "predictions_speed_ratio_cpu": round(medians["decode_only_cpu_s"] / medians["score_predictions_cpu_s"], 3),
+        "predictions_speed_ratio": ratio("decode_only", "score_predictions", "s"),
+        "predictions_speed_ratio_cpu": ratio("decode_only", "score_predictions", "cpu_s"),
         "predictions_goal": ">= 0.9 (wall clock)",
-        "model_overhead_ratio": round(medians["score_model_s"] / medians["bare_forward_s"], 3),
-        "model_overhead_ratio_cpu": round(medians["score_model_cpu_s"] / medians["bare_forward_cpu_s"], 3),
+        "model_overhead_ratio": ratio("score_model", "bare_forward", "s"),
+        "model_overhead_ratio_cpu": ratio("score_model", "bare_forward", "cpu_s"),
         "model_goal": "<= 1.1 (wall clock)",
     }, indent=1))
 

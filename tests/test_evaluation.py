@@ -94,3 +94,13 @@ def test_bad_batches_are_refused():
         evaluator.process(torch.zeros(2, 3, 3, dtype=torch.long), torch.zeros(2, 3, 3, dtype=torch.long), ["snow"])
     with pytest.raises(ValueError, match="unknown protocol"):
         SegmentationEvaluator(4, "voc")
+
+
+def test_predicted_classes_equal_argmax_with_ties_and_any_layout():
+    from zod_sam_dataset.evaluation import predicted_classes
+
+    logits = torch.randint(0, 3, (3, 5, 17, 19)).float()  # many ties: argmax takes the first maximum
+    logits[0, :, 0, 0] = 7.0  # all channels equal
+    for layout in (logits, logits.contiguous(memory_format=torch.channels_last), logits.bfloat16()):
+        assert torch.equal(predicted_classes(layout), layout.argmax(1))
+    assert predicted_classes(logits)[0, 0, 0] == 0

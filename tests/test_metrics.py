@@ -44,8 +44,23 @@ def test_opencv_and_bincount_paths_agree_with_groups():
     fast = grouped_confusion(*as_uint8, 4, 255, groups, 3)
     assert torch.equal(fast, grouped_confusion(*as_int64, 4, 255, groups, 3))
     assert torch.equal(grouped_confusion(*as_uint8, 4, 255)[0], fast.sum(dim=0))
-    with pytest.raises(ValueError, match="prediction holds"):
-        grouped_confusion(torch.full((2, 3, 3), 4, dtype=torch.uint8), torch.zeros(2, 3, 3, dtype=torch.uint8), 4)
+    for dtype in (torch.uint8, torch.int64):
+        for wrong in (4, 43, 255):  # 43 * 6 wraps to 2 in uint8 without saturation: a silent miscount
+            with pytest.raises(ValueError, match="prediction holds"):
+                grouped_confusion(torch.full((2, 3, 3), wrong, dtype=dtype), torch.zeros(2, 3, 3, dtype=dtype), 4)
+        truth = torch.tensor([[0, 1], [7, 255]], dtype=dtype)
+        with pytest.raises(ValueError, match=r"ignore value: \[7\]"):
+            grouped_confusion(torch.zeros(2, 2, dtype=dtype), truth, 4, ignore_index=255)
+
+
+def test_opencv_path_counts_a_sample_larger_than_float32_bins_hold_exactly():
+    width = 4096
+    height = (1 << 24) // width + 3  # more than 2**24 pixels in one sample: counted in pieces
+    truth = torch.zeros(1, height, width, dtype=torch.uint8)
+    prediction = torch.zeros_like(truth)
+    prediction[0, -1, :5] = 1
+    matrix = grouped_confusion(prediction, truth, 2)[0]
+    assert matrix.tolist() == [[height * width - 5, 5], [0, 0]]
 
 
 def test_standard_protocol_matches_torchmetrics():

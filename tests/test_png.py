@@ -33,6 +33,10 @@ def test_decodes_the_pixels_in_rgb_order(array):
     decoded = decode_png(_pil_png(array))
     assert decoded.dtype == array.dtype
     np.testing.assert_array_equal(decoded, array)
+    channels_first = decode_png(_pil_png(array), channels_first=True)
+    expected = array[None] if array.ndim == 2 else array.transpose(2, 0, 1)
+    assert channels_first.flags.c_contiguous and channels_first.dtype == array.dtype
+    np.testing.assert_array_equal(channels_first, expected)
 
 
 @pytest.mark.parametrize("data", [None, b"", b"not a png at all", _pil_png(np.zeros((8, 8), np.uint8))[:20]])

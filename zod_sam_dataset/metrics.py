@@ -16,6 +16,7 @@ Values are fractions in [0, 1]; an undefined value (empty union, no predicted or
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Literal
 
@@ -37,86 +38,15 @@ def check_protocol(protocol: str) -> None:
 TRUTH_LEVELS = 256
 
 
-def _uint8_view(values: torch.Tensor) -> np.ndarray | None:
-    """The CPU uint8 tensor's pixels as a contiguous (N, W) numpy array (no copy), else None."""
-    if values.device.type != "cpu" or values.dtype != torch.uint8 or values.dim() < 2:
-        return None
-    return np.ascontiguousarray(values.numpy()).reshape(-1, values.shape[-1])
-
-
-def _histogram_opencv(prediction: np.ndarray, truth: np.ndarray, num_classes: int, rows_per_sample: int,
-                      sample_group: torch.Tensor | None, num_groups: int) -> torch.Tensor:
-    """(G, 256, C) counts (truth value x predicted class) by ``cv2.calcHist``, one call per group and per
-    2**24 pixels (its float32 bins are exact up to there). A prediction outside [0, C) falls outside
-    the bins, so a call whose counts do not add up to its pixels raises ``ValueError``."""
-    groups = np.zeros(prediction.shape[0] // rows_per_sample, np.int64) if sample_group is None else sample_group.cpu().numpy()
-    histogram = np.zeros((num_groups, TRUTH_LEVELS, num_classes), np.int64)
-    samples_per_call = max(1, (1 << 24) // (rows_per_sample * prediction.shape[1]))
-    for group in np.unique(groups):
-        members = np.flatnonzero(groups == group)
-        for start in range(0, len(members), samples_per_call):
-            chosen = members[start : start + samples_per_call]
-            rows = (chosen[:, None] * rows_per_sample + np.arange(rows_per_sample)).reshape(-1)
-            whole = len(rows) == prediction.shape[0]
-            images = [truth if whole else truth[rows], prediction if whole else prediction[rows]]
-            counts = cv2.calcHist(images, [0, 1], None, [TRUTH_LEVELS, num_classes], [0, TRUTH_LEVELS, 0, num_classes])
-            if int(counts.sum()) != images[1].size:
-                raise ValueError(f"prediction holds values outside [0, {num_classes})")
-            histogram[group] += counts.astype(np.int64)
-    return torch.from_numpy(histogram)
-
-
-def truth_histogram(
-    prediction: torch.Tensor,
-    truth: torch.Tensor,
-    num_classes: int,
-    sample_group: torch.Tensor | None = None,
-    num_groups: int = 1,
-) -> torch.Tensor:
-    """(G, 256, C) int64 pixel counts per (group, truth value, predicted class).
-
-    Mapping truth values to classes, dropping ignored values and finding invalid ones is then done on
-    the histogram's 256 rows (:func:`confusion_from_histogram`), never per pixel. uint8 maps on the CPU
-    are counted by OpenCV's ``calcHist`` (a joint 256 x C histogram); other tensors by one ``torch.bincount`` over a joint index in the narrowest integer type
-    that holds it, on their device.
-
-    Args:
-        prediction: integer tensor, values in [0, C).
-        truth: integer tensor of the same shape, values in [0, 256) (uint8 label maps, or class indices).
-        num_classes: C.
-        sample_group: (B,) integer group of each sample (first dim), in [0, G); None: all in group 0.
-        num_groups: G.
-
-    Raises ``ValueError`` for a shape mismatch or values out of range.
-    """
-    if prediction.shape != truth.shape:
-        raise ValueError(f"prediction and truth differ in shape: {tuple(prediction.shape)} vs {tuple(truth.shape)}")
-    if sample_group is not None and sample_group.shape != truth.shape[:1]:
-        raise ValueError(f"sample_group must have shape ({truth.shape[0]},), got {tuple(sample_group.shape)}")
-    pixels = _uint8_view(prediction), _uint8_view(truth)
-    if pixels[0] is not None and pixels[1] is not None and prediction.numel():
-        rows_per_sample = 1 if sample_group is None else int(np.prod(truth.shape[1:-1]))
-        return _histogram_opencv(pixels[0], pixels[1], num_classes, rows_per_sample, sample_group, num_groups)
-    total = num_groups * TRUTH_LEVELS * num_classes
-    if prediction.numel():
-        if int(prediction.max()) >= num_classes or (prediction.is_signed() and int(prediction.min()) < 0):
-            raise ValueError(f"prediction holds values outside [0, {num_classes})")
-        if truth.dtype != torch.uint8 and (int(truth.min()) < 0 or int(truth.max()) >= TRUTH_LEVELS):
-            raise ValueError(f"truth holds values outside [0, {TRUTH_LEVELS})")
-    dtype = torch.int16 if total <= torch.iinfo(torch.int16).max else torch.int32 if total <= torch.iinfo(torch.int32).max else torch.int64
-    index = truth.to(dtype) * num_classes + prediction.to(dtype)
-    if sample_group is not None:
-        offset = sample_group.to(device=truth.device, dtype=dtype) * (TRUTH_LEVELS * num_classes)
-        index = index + offset.view(-1, *([1] * (truth.dim() - 1)))
-    counts = torch.bincount(index.reshape(-1), minlength=total)
-    return counts.reshape(num_groups, TRUTH_LEVELS, num_classes)
+#: Largest pixel count one ``cv2.calcHist`` call takes: its float32 bins are exact up to 2**24.
+_CALCHIST_PIXELS = 1 << 24
 
 
 def truth_rows(num_classes: int, ignore_index: int | None = None, ignore_as: int | None = None) -> torch.Tensor:
     """(256,) int64 confusion row of each truth value when truth holds class indices.
 
     Value c < C -> row c; ``ignore_index`` -> ``ignore_as`` (None: left out, row C); any other value ->
-    row C + 1 (invalid, refused by :func:`confusion_from_histogram`).
+    row C + 1 (invalid, refused by :func:`confusion_by_rows`).
     """
     rows = torch.full((TRUTH_LEVELS,), num_classes + 1, dtype=torch.int64)
     rows[:num_classes] = torch.arange(num_classes)
@@ -127,24 +57,110 @@ def truth_rows(num_classes: int, ignore_index: int | None = None, ignore_as: int
     return rows
 
 
-def confusion_from_histogram(histogram: torch.Tensor, rows: torch.Tensor, num_classes: int) -> torch.Tensor:
-    """(G, C, C) int64 confusion matrices from a :func:`truth_histogram` and each truth value's row.
+def confusion_by_rows(
+    prediction: torch.Tensor,
+    truth: torch.Tensor,
+    rows: torch.Tensor,
+    num_classes: int,
+    sample_group: torch.Tensor | None = None,
+    num_groups: int = 1,
+) -> torch.Tensor:
+    """(G, C, C) int64 confusion matrices (rows truth, columns prediction), a truth value v counting in row ``rows[v]``.
+
+    Truth values are mapped through the 256-entry table ``rows`` (dataset ids to preset classes, the
+    ignore value to a class or away), never by per-pixel Python code:
+
+    - uint8 maps on the CPU (C <= 14): per sample, ``cv2.LUT`` and an add join truth row and
+      prediction into one uint8 code, which a 1-D ``cv2.calcHist`` counts (:func:`_folded_opencv`);
+    - other tensors, on their device: one ``torch.bincount`` over a joint (truth value, prediction)
+      index in the narrowest integer type that holds it, folded onto the rows afterwards.
 
     Args:
-        histogram: (G, 256, C) counts.
+        prediction: integer tensor, values in [0, C).
+        truth: integer tensor of the same shape, values in [0, 256) (uint8 label maps, or class indices).
         rows: (256,) int64 row of each truth value: a class in [0, C), C (left out) or C + 1 (invalid).
         num_classes: C.
+        sample_group: (B,) integer group of each sample (first dim), in [0, G); None: all in group 0.
+        num_groups: G.
 
-    Raises ``ValueError`` naming the invalid truth values when any pixel holds one.
+    Returns:
+        The matrices on the inputs' device. Raises ``ValueError`` for a shape mismatch, a prediction
+        outside [0, C) or truth values whose row is invalid (named).
     """
-    rows = rows.to(histogram.device)
-    folded = torch.zeros(histogram.shape[0], num_classes + 2, num_classes, dtype=torch.int64, device=histogram.device)
-    folded.index_add_(1, rows, histogram)
+    if prediction.shape != truth.shape:
+        raise ValueError(f"prediction and truth differ in shape: {tuple(prediction.shape)} vs {tuple(truth.shape)}")
+    if sample_group is not None and sample_group.shape != truth.shape[:1]:
+        raise ValueError(f"sample_group must have shape ({truth.shape[0]},), got {tuple(sample_group.shape)}")
+    opencv = prediction.device.type == "cpu" and prediction.dtype == truth.dtype == torch.uint8 and prediction.dim() >= 2
+    if opencv and prediction.numel() and num_classes * (num_classes + 2) < TRUTH_LEVELS:
+        folded = _folded_opencv(prediction.numpy(), truth.numpy(), rows, num_classes, sample_group, num_groups)
+    else:
+        folded = torch.zeros(num_groups, num_classes + 2, num_classes, dtype=torch.int64, device=prediction.device)
+        if prediction.numel():
+            histogram = _truth_histogram(prediction, truth, num_classes, sample_group, num_groups)
+            folded.index_add_(1, rows.to(histogram.device), histogram)
     if int(folded[:, num_classes + 1].sum()):
-        present = histogram.sum(dim=(0, 2)) > 0
-        bad = torch.nonzero(present & (rows == num_classes + 1)).flatten().tolist()
+        values = torch.unique(truth).cpu()
+        bad = values[rows[values.long()] == num_classes + 1].tolist()
         raise ValueError(f"truth holds values outside the classes [0, {num_classes}) and the ignore value: {bad[:10]}")
     return folded[:, :num_classes]
+
+
+def _folded_opencv(prediction: np.ndarray, truth: np.ndarray, rows: torch.Tensor, num_classes: int,
+                   sample_group: torch.Tensor | None, num_groups: int) -> torch.Tensor:
+    """(G, C + 2, C) counts of uint8 maps by OpenCV (see :func:`confusion_by_rows`), one ``calcHist``
+    per sample and per 2**24 pixels.
+
+    Each pixel's code is ``row * C + prediction`` (``cv2.LUT`` then an add), plus a lane offset
+    ``(x mod L) * (C + 2) * C`` by column x: neighbouring pixels of one value then land in L different
+    bins, so that long runs (a label map's large regions) do not serialise the histogram's increments
+    (about 1.5x faster on such maps); the L sub-histograms are summed.
+    """
+    samples = 1 if prediction.ndim == 2 else prediction.shape[0]
+    width = prediction.shape[-1]
+    prediction, truth = (np.ascontiguousarray(a).reshape(samples, -1, width) for a in (prediction, truth))
+    groups = np.zeros(samples, np.int64) if sample_group is None else sample_group.cpu().numpy()
+    codes = (num_classes + 2) * num_classes
+    lanes = TRUTH_LEVELS // codes
+    table = (rows.numpy() * num_classes).astype(np.uint8)
+    step = min(prediction.shape[1], max(1, _CALCHIST_PIXELS // width))
+    lane_offsets = _lane_offsets(step, width, lanes, codes)
+    counts = np.zeros((num_groups, codes), np.int64)
+    for sample, group in enumerate(groups):
+        if cv2.minMaxLoc(prediction[sample])[1] >= num_classes:
+            raise ValueError(f"prediction holds values outside [0, {num_classes})")
+        for start in range(0, prediction.shape[1], step):
+            code = cv2.LUT(truth[sample, start : start + step], table)
+            np.add(code, prediction[sample, start : start + step], out=code)  # numpy: cv2.add would wake OpenCV's spinning pool
+            np.add(code, lane_offsets[: code.shape[0]], out=code)
+            histogram = cv2.calcHist([code], [0], None, [lanes * codes], [0, lanes * codes])
+            counts[group] += histogram.reshape(lanes, codes).sum(axis=0).astype(np.int64)
+    return torch.from_numpy(counts.reshape(num_groups, num_classes + 2, num_classes))
+
+
+@functools.lru_cache(maxsize=8)
+def _lane_offsets(rows: int, width: int, lanes: int, codes: int) -> np.ndarray:
+    """(rows, width) uint8 ``(x mod lanes) * codes`` by column x (read-only, shared between calls)."""
+    offsets = np.ascontiguousarray(np.broadcast_to((np.arange(width) % lanes * codes).astype(np.uint8), (rows, width)))
+    offsets.flags.writeable = False
+    return offsets
+
+
+def _truth_histogram(prediction: torch.Tensor, truth: torch.Tensor, num_classes: int,
+                     sample_group: torch.Tensor | None, num_groups: int) -> torch.Tensor:
+    """(G, 256, C) int64 pixel counts per (group, truth value, predicted class), by ``torch.bincount``."""
+    if int(prediction.max()) >= num_classes or (prediction.is_signed() and int(prediction.min()) < 0):
+        raise ValueError(f"prediction holds values outside [0, {num_classes})")
+    if truth.dtype != torch.uint8 and (int(truth.min()) < 0 or int(truth.max()) >= TRUTH_LEVELS):
+        raise ValueError(f"truth holds values outside [0, {TRUTH_LEVELS})")
+    total = num_groups * TRUTH_LEVELS * num_classes
+    dtype = torch.int16 if total <= torch.iinfo(torch.int16).max else torch.int32 if total <= torch.iinfo(torch.int32).max else torch.int64
+    index = truth.to(dtype) * num_classes + prediction.to(dtype)
+    if sample_group is not None:
+        offset = sample_group.to(device=truth.device, dtype=dtype) * (TRUTH_LEVELS * num_classes)
+        index = index + offset.view(-1, *([1] * (truth.dim() - 1)))
+    counts = torch.bincount(index.reshape(-1), minlength=total)
+    return counts.reshape(num_groups, TRUTH_LEVELS, num_classes)
 
 
 def grouped_confusion(
@@ -162,13 +178,12 @@ def grouped_confusion(
             ``ignore_index``, whose pixels are left out).
         num_classes: C.
         ignore_index: truth value in [0, 256) whose pixels are left out, if any.
-        sample_group, num_groups: as :func:`truth_histogram`.
+        sample_group, num_groups: as :func:`confusion_by_rows`.
 
     Returns:
         The matrices on the inputs' device. Raises ``ValueError`` for a size mismatch or values out of range.
     """
-    histogram = truth_histogram(prediction, truth, num_classes, sample_group, num_groups)
-    return confusion_from_histogram(histogram, truth_rows(num_classes, ignore_index), num_classes)
+    return confusion_by_rows(prediction, truth, truth_rows(num_classes, ignore_index), num_classes, sample_group, num_groups)
 
 
 def confusion_matrix(prediction, truth, num_classes: int, ignore_index: int | None = None):

@@ -12,6 +12,9 @@ import numpy as np
 
 from .errors import ZodSamError
 
+#: OpenCV's BGR(A) channels in RGB(A) order, by channel count.
+_RGB_ORDER = {3: [2, 1, 0], 4: [2, 1, 0, 3]}
+#: ``cv2.cvtColor`` conversion of each channel count to RGB(A).
 _TO_RGB = {3: cv2.COLOR_BGR2RGB, 4: cv2.COLOR_BGRA2RGBA}
 
 
@@ -19,10 +22,16 @@ class PngError(ZodSamError, ValueError):
     """Bytes that should hold a PNG image do not decode; the caller's message names the file or row."""
 
 
-def decode_png(data: bytes | memoryview | np.ndarray | None) -> np.ndarray:
+def decode_png(data: bytes | memoryview | np.ndarray | None, *, channels_first: bool = False) -> np.ndarray:
     """The pixels of PNG ``data`` as stored: (H, W) grey, (H, W, 3) RGB or (H, W, 4) RGBA.
 
     The dtype is the PNG's (uint8, or uint16 for 16-bit maps such as instance ids).
+
+    Args:
+        channels_first: return (1, H, W), (3, H, W) or (4, H, W) instead (the layout of torch image
+            tensors), made by one reordering copy in numpy. Used on the model-input path:
+            ``cv2.cvtColor`` runs on OpenCV's thread pool, whose workers then spin for a while and take
+            CPU from a model running beside (measured in ``benchmarks/bench_eval.py``).
 
     Raises:
         PngError: ``data`` is None or empty, or is not a decodable image.
@@ -35,6 +44,8 @@ def decode_png(data: bytes | memoryview | np.ndarray | None) -> np.ndarray:
         raise PngError(f"bytes are not a decodable PNG image ({type(error).__name__})") from None
     if array is None:
         raise PngError("bytes are not a decodable PNG image")
-    if array.ndim == 3 and array.shape[2] in _TO_RGB:
-        return cv2.cvtColor(array, _TO_RGB[array.shape[2]])
-    return array
+    if array.ndim == 2:
+        return array[None] if channels_first else array
+    if channels_first:
+        return array.transpose(2, 0, 1)[_RGB_ORDER[array.shape[2]]] if array.shape[2] in _RGB_ORDER else array.transpose(2, 0, 1).copy()
+    return cv2.cvtColor(array, _TO_RGB[array.shape[2]]) if array.shape[2] in _TO_RGB else array

@@ -42,10 +42,7 @@ ColumnConverter = Callable[[pa.Array], list[Any]]
 def png_to_tensor(data: bytes | memoryview | np.ndarray) -> torch.Tensor:
     """PNG bytes -> (C, H, W) uint8 tensor (RGB channel order); :class:`..png.PngError` (a ValueError)
     when they do not decode."""
-    array = decode_png(data)
-    if array.ndim == 2:
-        return torch.from_numpy(array[None])
-    return torch.from_numpy(array.transpose(2, 0, 1).copy())
+    return torch.from_numpy(decode_png(data, channels_first=True))
 
 
 def _storage(array: pa.Array) -> pa.Array:

@@ -8,6 +8,6 @@ routes that score a built split from a predictions folder or a model into a resu
 """
 
 from ..metrics import PROTOCOLS, protocol_metrics
-from .evaluator import ALL, DEFAULT_IGNORE_INDEX, SegmentationEvaluator
+from .evaluator import ALL, DEFAULT_IGNORE_INDEX, SegmentationEvaluator, predicted_classes
 
-__all__ = ["ALL", "DEFAULT_IGNORE_INDEX", "PROTOCOLS", "SegmentationEvaluator", "protocol_metrics"]
+__all__ = ["ALL", "DEFAULT_IGNORE_INDEX", "PROTOCOLS", "SegmentationEvaluator", "predicted_classes", "protocol_metrics"]

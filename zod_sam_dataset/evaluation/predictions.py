@@ -55,7 +55,7 @@ def decode_prediction(data: bytes, path: Path, size: tuple[int, int], num_classe
         raise PredictionsError(f"{path}: must be a single-channel 8-bit PNG, got {channels} channel(s) of {array.dtype}")
     if array.shape != tuple(size):
         raise PredictionsError(f"{path}: is {array.shape[1]}x{array.shape[0]}, the split's labels are {size[1]}x{size[0]}")
-    top = int(array.max())
+    top = int(cv2.minMaxLoc(array)[1])
     if top >= num_classes:
         raise PredictionsError(f"{path}: holds the value {top}, outside the preset's classes 0..{num_classes - 1}")
     return array

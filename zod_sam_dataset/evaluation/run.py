@@ -37,7 +37,7 @@ from ..reading import condition_names, manifest_sha256, normalise, open_split, w
 from ..records import DatasetRef, EvaluationRecord, Source, environment
 from ..taxonomy import TrainingPreset
 from ..training.config import TrainConfig
-from .evaluator import BatchCounts, SegmentationEvaluator
+from .evaluator import BatchCounts, SegmentationEvaluator, predicted_classes
 from .predictions import check_complete, predictions_digest, read_prediction, write_prediction
 
 #: Label columns a split can be scored against: ZOD-SAM's, then Iseauto-SAM's.
@@ -46,8 +46,8 @@ TARGETS: tuple[str, ...] = ("camera_label", "sam_label", "lidar_label", "refined
 INPUT_COLUMNS = {"rgb": "image", "lidar": "lidar_image"}
 #: DataLoader workers of the model route on CUDA (default).
 CUDA_WORKERS = 4
-#: Frames decoded per task of the predictions route.
-CHUNK = 8
+#: Frames decoded per task of the predictions route (small: the last tasks of a split keep every thread busy).
+CHUNK = 4
 
 
 class EvaluationError(ZodSamError, ValueError):
@@ -259,7 +259,7 @@ def score_model(
                 output = model(**inputs)
             if output.shape[-2:] != data.size:
                 output = F.interpolate(output.float(), size=data.size, mode="bilinear", align_corners=False)
-            prediction = output.argmax(1).to(torch.uint8)  # class indices < 256: the fast histogram path
+            prediction = predicted_classes(output).to(torch.uint8)  # class indices < 256: the fast histogram path
             indices = batch["index"].tolist()
             evaluator.process(prediction, batch["label"], [data.conditions[i] for i in indices])
             if save_to is not None:

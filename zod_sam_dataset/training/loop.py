@@ -35,7 +35,7 @@ from torch.utils.data import DataLoader
 
 from .. import __version__
 from ..config import ConfigError, canonical_json
-from ..evaluation import SegmentationEvaluator
+from ..evaluation import SegmentationEvaluator, predicted_classes
 from ..reading import manifest_sha256, normalise, open_split
 from .checkpoints import (
     CheckpointError,
@@ -310,7 +310,7 @@ class Trainer:
             with self._autocast():
                 logits = self.model(**self._inputs(batch))
             groups = [self.val_split.conditions[i] for i in batch["index"].tolist()]
-            evaluator.process(logits.argmax(1), batch["target"].to(self.device), groups=groups)
+            evaluator.process(predicted_classes(logits), batch["target"].to(self.device), groups=groups)
         return evaluator.evaluate()
 
     def _bar(self, iterable, description: str):
