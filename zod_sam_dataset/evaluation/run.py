@@ -191,12 +191,16 @@ class InputTransforms:
 
 class EvalFrames(Dataset):
     """Examples of a split as ``{"index", "label" (1, H, W) uint8, <modality>: (3, H, W) uint8}``;
-    a ``DataLoader`` batch is read with one Arrow take (:class:`~zod_sam_dataset.reading.TorchRows`)."""
+    a ``DataLoader`` batch is read with one Arrow take (:class:`~zod_sam_dataset.reading.TorchRows`)
+    per part when ``pool`` (a thread pool of ``parts`` threads) is given, else with one take in the
+    calling thread. With a pool, a batch's PNGs decode on every core at once (OpenCV releases the GIL)
+    instead of on one core while the others wait."""
 
-    def __init__(self, data: EvalSplit, modalities: Sequence[str]) -> None:
+    def __init__(self, data: EvalSplit, modalities: Sequence[str], pool: ThreadPoolExecutor | None = None, parts: int = 1) -> None:
         self.columns = {m: INPUT_COLUMNS[m] for m in modalities} | {"label": data.target}
         self.rows = with_torch_images(data.dataset, list(self.columns.values()))
         self.frame_ids = data.frame_ids
+        self.pool, self.parts = pool, parts
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -205,7 +209,11 @@ class EvalFrames(Dataset):
         return self.__getitems__([index])[0]
 
     def __getitems__(self, indices: Sequence[int]) -> list[dict]:
-        rows = self.rows.__getitems__(indices)
+        if self.pool is None:
+            rows = self.rows.__getitems__(indices)
+        else:
+            parts = np.array_split(np.asarray(indices), min(len(indices), self.parts))
+            rows = [row for part in self.pool.map(self.rows.__getitems__, parts) for row in part]
         for index, row in zip(indices, rows):
             missing = [column for column in self.columns.values() if row[column] is None]
             if missing:
@@ -239,19 +247,21 @@ def score_model(
             (bilinear) to them before the argmax.
         device: where the model runs (bf16 autocast on CUDA); the matrices accumulate there too.
         num_workers: DataLoader worker processes decoding the next batches while the model runs
-            (None: 0 on the CPU, where the forward pass dominates and a worker only competes for the
-            cores; :data:`CUDA_WORKERS` on CUDA).
+            (None: :data:`CUDA_WORKERS` on CUDA; 0 on the CPU, where the forward pass takes every core
+            and a decoding worker beside it slows it down more than it saves: there each batch is
+            decoded between forward passes by one thread per torch thread).
         save_to: folder to write each prediction to as ``<frame_id>.png`` (created).
     """
     device = torch.device(device)
     if num_workers is None:
         num_workers = CUDA_WORKERS if device.type == "cuda" else 0
-    loader = DataLoader(EvalFrames(data, modalities), batch_size=batch_size, num_workers=num_workers,
-                        pin_memory=device.type == "cuda")
     model = model.eval().to(device)
     if save_to is not None:
         Path(save_to).mkdir(parents=True, exist_ok=True)
-    with ThreadPoolExecutor(max_workers=1) as writer, torch.inference_mode():
+    threads = torch.get_num_threads()
+    with ThreadPoolExecutor(max_workers=threads) as decoders, ThreadPoolExecutor(max_workers=1) as writer, torch.inference_mode():
+        frames = EvalFrames(data, modalities, pool=None if num_workers else decoders, parts=threads)
+        loader = DataLoader(frames, batch_size=batch_size, num_workers=num_workers, pin_memory=device.type == "cuda")
         pending: list[Future] = []
         for batch in _progress(loader, len(loader), progress, "batch"):
             inputs = {m: transforms.prepare(m, batch[m].to(device, non_blocking=True)) for m in modalities}
