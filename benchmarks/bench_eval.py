@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import statistics
 import tempfile
@@ -53,6 +54,18 @@ def build(scratch: Path, frames: int, image_size: tuple[int, int]) -> Path:
     write_synthetic_zod(tree, frames=frames, seed=0, image_size=image_size, lidar_beams=8, lidar_azimuth_steps=128)
     config = ZodBuildConfig(source=ZodSourceConfig(version="mini"), predictor=BoxPredictorConfig())
     build_zod(scratch / "out", config, zod_root=tree, geometries=("frames-384",))
+    return scratch / "out"
+
+
+def build_in_child(scratch: Path, frames: int, image_size: tuple[int, int]) -> Path:
+    """:func:`build` in a child process, so that the timed steps run in a fresh process like ``zod-sam eval``'s:
+    one that still holds a build's objects pays for them in garbage collections (3 M extra live objects
+    took the predictions ratio from 0.68x to 0.56x in one comparison)."""
+    child = multiprocessing.get_context("spawn").Process(target=build, args=(scratch, frames, image_size))
+    child.start()
+    child.join()
+    if child.exitcode:
+        raise SystemExit(f"the build failed (exit code {child.exitcode})")
     return scratch / "out"
 
 
@@ -111,7 +124,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         scratch = Path(folder)
         size = tuple(int(v) for v in args.image_size.split("x"))
-        out = Path(args.dataset) if args.dataset else build(scratch, args.frames, size)
+        out = Path(args.dataset) if args.dataset else build_in_child(scratch, args.frames, size)
         data = open_eval_split(out, "frames-384", args.split, cache_dir=str(scratch / "hf"))
         predictions = scratch / "predictions"
         write_noisy_predictions(data, predictions, 4)
