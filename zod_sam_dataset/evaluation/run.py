@@ -267,8 +267,8 @@ def score_model(
             inputs = {m: transforms.prepare(m, batch[m].to(device, non_blocking=True)) for m in modalities}
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda"):
                 output = model(**inputs)
-            if output.shape[-2:] != data.size:
-                output = F.interpolate(output.float(), size=data.size, mode="bilinear", align_corners=False)
+            if output.shape[-2:] != data.size:  # NCHW first: faster, and the same values whatever the model's output layout
+                output = F.interpolate(output.float().contiguous(), size=data.size, mode="bilinear", align_corners=False)
             prediction = predicted_classes(output).to(torch.uint8)  # class indices < 256: the fast histogram path
             indices = batch["index"].tolist()
             evaluator.process(prediction, batch["label"], [data.conditions[i] for i in indices])
