@@ -153,3 +153,13 @@ def test_bad_inputs_are_rejected():
         confusion_matrix(np.array([0]), np.array([7]), 2, ignore_index=255)
     with pytest.raises(ValueError, match="unknown protocol"):
         protocol_metrics(np.zeros((2, 2)), "voc", ("a", "b"))
+
+
+def test_opencv_path_takes_up_to_fifteen_classes_and_agrees_with_the_bincount_path():
+    rng = np.random.default_rng(11)
+    for classes in (2, 15, 16):  # 16 classes no longer fit a byte's codes: the bincount path counts them
+        prediction = rng.integers(0, classes, size=(3, 20, 26))
+        truth = np.where(rng.random(prediction.shape) < 0.1, 255, rng.integers(0, classes, size=prediction.shape))
+        as_uint8 = [torch.from_numpy(a.astype(np.uint8)) for a in (prediction, truth)]
+        expected = grouped_confusion(*(torch.from_numpy(a) for a in (prediction, truth)), classes, 255)
+        assert torch.equal(grouped_confusion(*as_uint8, classes, 255), expected)

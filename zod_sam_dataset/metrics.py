@@ -70,7 +70,7 @@ def confusion_by_rows(
     Truth values are mapped through the 256-entry table ``rows`` (dataset ids to preset classes, the
     ignore value to a class or away), never by per-pixel Python code:
 
-    - uint8 maps on the CPU (C <= 14): per sample, ``cv2.LUT`` and an add join truth row and
+    - uint8 maps on the CPU (C <= 15, so that the codes fit a byte): per sample, ``cv2.LUT`` and an add join truth row and
       prediction into one uint8 code, which a 1-D ``cv2.calcHist`` counts (:func:`_folded_opencv`);
     - other tensors, on their device: one ``torch.bincount`` over a joint (truth value, prediction)
       index in the narrowest integer type that holds it, folded onto the rows afterwards.
@@ -101,7 +101,7 @@ def confusion_by_rows(
             folded.index_add_(1, rows.to(histogram.device), histogram)
     if int(folded[:, num_classes + 1].sum()):
         values = torch.unique(truth).cpu()
-        bad = values[rows[values.long()] == num_classes + 1].tolist()
+        bad = values[rows.cpu()[values.long()] == num_classes + 1].tolist()
         raise ValueError(f"truth holds values outside the classes [0, {num_classes}) and the ignore value: {bad[:10]}")
     return folded[:, :num_classes]
 
@@ -122,7 +122,7 @@ def _folded_opencv(prediction: np.ndarray, truth: np.ndarray, rows: torch.Tensor
     groups = np.zeros(samples, np.int64) if sample_group is None else sample_group.cpu().numpy()
     codes = (num_classes + 2) * num_classes
     lanes = TRUTH_LEVELS // codes
-    table = (rows.numpy() * num_classes).astype(np.uint8)
+    table = (rows.cpu().numpy() * num_classes).astype(np.uint8)
     step = min(prediction.shape[1], max(1, _CALCHIST_PIXELS // width))
     lane_offsets = _lane_offsets(step, width, lanes, codes)
     counts = np.zeros((num_groups, codes), np.int64)
