@@ -45,7 +45,7 @@ def test_opencv_and_bincount_paths_agree_with_groups():
     assert torch.equal(fast, grouped_confusion(*as_int64, 4, 255, groups, 3))
     assert torch.equal(grouped_confusion(*as_uint8, 4, 255)[0], fast.sum(dim=0))
     for dtype in (torch.uint8, torch.int64):
-        for wrong in (4, 43, 255):  # 43 * 6 wraps to 2 in uint8 without saturation: a silent miscount
+        for wrong in (4, 43, 255):  # each would land in another row's bins of the uint8 code unless refused
             with pytest.raises(ValueError, match="prediction holds"):
                 grouped_confusion(torch.full((2, 3, 3), wrong, dtype=dtype), torch.zeros(2, 3, 3, dtype=dtype), 4)
         truth = torch.tensor([[0, 1], [7, 255]], dtype=dtype)
