@@ -249,7 +249,8 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 def cmd_stats(args: argparse.Namespace) -> int:
     from .builders.table_one import measure_table_one
-    from .builders.manifest import dump_json, write_atomic
+    from .atomic import write_atomic
+    from .builders.manifest import dump_json
     from .stats import format_table, quality_report
 
     quality = None

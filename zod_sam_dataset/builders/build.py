@@ -22,6 +22,7 @@ from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..atomic import write_atomic
 from ..config import MODEL_BACKENDS, ZodBuildConfig, runtime_dict, warn_if_costly
 from ..devices import check_device
 from ..hashing import sha256_file
@@ -30,7 +31,7 @@ from ..sources.synthetic.marker import synthetic_inputs
 from ..splits import check_frame_ids, curated_frame_ids
 from .folder import REPORT_NAME, assemble, collect_records
 from .lock import folder_lock
-from .manifest import MANIFEST_NAME, cached_sha256, compare_files, dump_json, write_atomic
+from .manifest import MANIFEST_NAME, cached_sha256, compare_files, dump_json
 from .output import FolderState, claim_output, discard_build, publish
 from .work import (
     DEFAULT_BATCH_FRAMES,
@@ -83,7 +84,7 @@ def cached_tree(name: str, write: Callable[[Path], object]) -> Path:
     tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}."))
     try:
         write(tmp)
-        os.replace(tmp, target)
+        os.rename(tmp, target)  # a folder
     except OSError:
         if not target.is_dir():
             raise

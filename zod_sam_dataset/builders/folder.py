@@ -20,11 +20,12 @@ from pathlib import Path
 
 import pyarrow as pa
 
+from ..atomic import write_atomic
 from ..filetree import remove_tree
 from ..splits import SPLITS, assign_splits
 from ..version import DatasetVersion
 from .card import CardFacts, render_card
-from .manifest import MANIFEST_FORMAT, MANIFEST_NAME, dump_json, hash_outputs, software_versions, thread_counts, write_atomic
+from .manifest import MANIFEST_FORMAT, MANIFEST_NAME, dump_json, hash_outputs, software_versions, thread_counts
 from .parquet import ShardTask, shard_tasks, write_shard
 from .table_one import stats_geometry, table_one_of_records
 from .work import BuildError, BuildPlan, batch_stem, done_batches, figure_name, read_batch_records

@@ -46,7 +46,8 @@ from .dataset_info import synthetic_origin
 from .examples import PNG_PARAMS, POINT_FIELDS, png_bytes, read_in_groups
 from .figures import encode_png
 from .folder import CARD_NAME, REPORT_NAME, collect_records, copy_figures, partition_records, write_manifest, write_shards
-from .manifest import dump_json, hash_outputs, write_atomic
+from ..atomic import write_atomic
+from .manifest import dump_json, hash_outputs
 from .work import BuildError, BuildPlan, _relative_to, commit_batch, figure_name, make_plan
 
 DATASET = "iseauto-sam"

@@ -12,8 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import re
-import secrets
 from collections.abc import Mapping
 from pathlib import Path, PurePosixPath
 from typing import Annotated, Literal
@@ -21,6 +19,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .. import __version__
+from ..atomic import write_atomic
 from ..config import ConfigError, IseautoBuildConfig, ZodBuildConfig, _unique_keys, identity_dict, parse_config
 from ..errors import ZodSamError
 from ..filetree import entry_kind, walk
@@ -113,43 +112,6 @@ def thread_counts(*, uses_torch: bool) -> dict[str, int]:
 def dump_json(data: object) -> bytes:
     """Canonical, human-readable JSON bytes: sorted keys, two-space indent, trailing newline."""
     return (json.dumps(data, sort_keys=True, indent=2, ensure_ascii=False) + "\n").encode("utf-8")
-
-
-#: The temporary name of a file being written by :func:`write_atomic`: ``.<name>.<8 characters>.tmp``
-#: (8 of ``[a-z0-9_]``: the random part of ours and of the ``mkstemp`` names of zod-sam 0.3).
-TEMP_NAME = re.compile(r"\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp")
-
-
-def temp_of(name: str) -> str | None:
-    """The file name a :func:`write_atomic` temporary name ``name`` stands for; None when it is not one."""
-    match = TEMP_NAME.fullmatch(name)
-    return match["name"] if match else None
-
-
-def write_atomic(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``.
-
-    The temporary file (:data:`TEMP_NAME`) is created exclusively, with the permissions of a new file
-    under the umask; a kill leaves it behind, and the builders remove it on their next run.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    while True:
-        tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-        try:
-            handle = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
-            break
-        except FileExistsError:
-            continue
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def hash_outputs(out: str | Path, relative_paths: list[str]) -> dict[str, str]:

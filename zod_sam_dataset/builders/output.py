@@ -3,7 +3,7 @@
 zod-sam only ever replaces a folder that is empty or holds only what zod-sam writes: a dataset (its
 ``manifest.json`` is a zod-sam manifest and lists every file under ``data/`` and ``figures/``), an
 unfinished build (its ``_work/`` folder), the folder lock, ``stats`` outputs and the temporary files
-of interrupted writes (:data:`.manifest.TEMP_NAME`). Anything else is refused before any work starts,
+of interrupted writes (:data:`..atomic.TEMP_NAME`). Anything else is refused before any work starts,
 with or without ``--overwrite``: nothing is deleted that we did not write.
 
 A finished dataset is replaced by writing the new one beside it, in a staging folder
@@ -32,10 +32,11 @@ from dataclasses import dataclass
 from fnmatch import fnmatch
 from pathlib import Path
 
+from ..atomic import temp_of
 from ..filetree import entry_kind, remove_tree, walk
 from .folder import OUTPUT_NAMES
 from .lock import LOCK_NAME
-from .manifest import MANIFEST_FORMAT, MANIFEST_NAME, load_json, temp_of, unlisted_entries
+from .manifest import MANIFEST_FORMAT, MANIFEST_NAME, load_json, unlisted_entries
 from .work import PLAN_NAME, WORK_DIR, BuildError, BuildPlan, done_batches
 
 #: Top-level names zod-sam writes into a dataset folder (``stats`` writes ``table_one.<config>.json``).

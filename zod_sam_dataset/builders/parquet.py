@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import io
 import math
-import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from ..atomic import replacing
 from ..hashing import sha256_file
 
 ROWS_PER_SHARD = 128
@@ -113,23 +113,22 @@ class WrittenShard:
 def write_shard(task: ShardTask) -> WrittenShard:
     """Write ``task``'s Parquet file (through a temporary name, replaced into place when complete)."""
     path = Path(task.path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    rest = task.schema.empty_table()  # rows short of a full row group
-    codecs = _codecs(task.schema)
-    levels = {path: 1 for path, codec in codecs.items() if codec == "zstd"}
-    with pq.ParquetWriter(
-        tmp, task.schema, compression=codecs, compression_level=levels, use_dictionary=False, write_statistics=["frame_id"]
-    ) as writer:
-        for table in _rows(task):
-            buffered = pa.concat_tables([rest, table])
-            full = buffered.num_rows - buffered.num_rows % ROW_GROUP_ROWS
-            for start in range(0, full, ROW_GROUP_ROWS):
-                writer.write_table(buffered.slice(start, ROW_GROUP_ROWS))
-            rest = buffered.slice(full)
-        if rest.num_rows:
-            writer.write_table(rest)
-    metadata = pq.read_metadata(tmp)
-    nbytes = sum(metadata.row_group(i).total_byte_size for i in range(metadata.num_row_groups))
-    digest = sha256_file(tmp)
-    os.replace(tmp, path)
+    with replacing(path) as tmp:
+        rest = task.schema.empty_table()  # rows short of a full row group
+        codecs = _codecs(task.schema)
+        levels = {path: 1 for path, codec in codecs.items() if codec == "zstd"}
+        with pq.ParquetWriter(
+            tmp, task.schema, compression=codecs, compression_level=levels, use_dictionary=False, write_statistics=["frame_id"]
+        ) as writer:
+            for table in _rows(task):
+                buffered = pa.concat_tables([rest, table])
+                full = buffered.num_rows - buffered.num_rows % ROW_GROUP_ROWS
+                for start in range(0, full, ROW_GROUP_ROWS):
+                    writer.write_table(buffered.slice(start, ROW_GROUP_ROWS))
+                rest = buffered.slice(full)
+            if rest.num_rows:
+                writer.write_table(rest)
+        metadata = pq.read_metadata(tmp)
+        nbytes = sum(metadata.row_group(i).total_byte_size for i in range(metadata.num_row_groups))
+        digest = sha256_file(tmp)
     return WrittenShard(task.path, nbytes, path.stat().st_size, digest)

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import pyarrow as pa
 
+from ..atomic import write_atomic
 from ..config import ZodBuildConfig, ZodSourceConfig, identity_dict, parse_config, with_runtime
 from ..errors import ZodSamError
 from ..hashing import sha256_file
@@ -42,7 +43,7 @@ from ..sources.zod import ZodSource
 from ..stats import label_pixel_counts
 from .examples import class_ids_present, examples_table, generate_frames
 from .figures import encode_png, pipeline_figure
-from .manifest import build_fingerprint, dump_json, write_atomic
+from .manifest import build_fingerprint, dump_json
 
 WORK_DIR = "_work"
 #: Frames per committed batch: the resume unit and a process's unit of work. Small, so that little work

@@ -22,6 +22,7 @@ import os
 from dataclasses import asdict, fields
 from pathlib import Path
 
+from ..atomic import write_atomic
 from .weights import HubFile, Transforms, Weights, WeightsError, WeightsMeta
 
 REGISTRY_FORMAT = "zod-sam-weights-registry/1"
@@ -80,11 +81,8 @@ def read_registry(path: Path | None = None) -> list[tuple[str, Weights]]:
 def write_registry(entries: list[tuple[str, Weights]], path: Path | None = None) -> Path:
     """Write ``entries`` as the registry file (atomically, creating its folder); returns the path."""
     path = path or registry_path()
-    path.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps({"format": REGISTRY_FORMAT, "weights": [weights_to_json(m, w) for m, w in entries]}, indent=1)
-    temporary = path.with_name(f".{path.name}.tmp")
-    temporary.write_text(text + "\n", encoding="utf-8")
-    os.replace(temporary, path)
+    write_atomic(path, (text + "\n").encode("utf-8"))
     return path
 
 

@@ -19,6 +19,7 @@ from safetensors.torch import save_file
 from torch import nn
 
 from .. import __version__
+from ..atomic import replacing, write_atomic
 from ..errors import ZodSamError
 from ..hashing import sha256_file
 from ..model_zoo.errors import StateDictMismatchError, WeightsError
@@ -34,16 +35,9 @@ class CheckpointError(ZodSamError, ValueError):
     """A training checkpoint or run folder that cannot be used as asked; the message names the file."""
 
 
-def write_atomic_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename (no half-written file on a kill)."""
-    temporary = path.with_name(f".{path.name}.tmp")
-    temporary.write_bytes(data)
-    os.replace(temporary, path)
-
-
 def write_json(path: Path, record: Mapping) -> None:
     """``record`` as indented, key-sorted JSON, atomically."""
-    write_atomic_bytes(path, (json.dumps(record, indent=1, sort_keys=True) + "\n").encode("utf-8"))
+    write_atomic(path, (json.dumps(record, indent=1, sort_keys=True) + "\n").encode("utf-8"))
 
 
 def sidecar_path(weights: str | os.PathLike) -> Path:
@@ -66,10 +60,9 @@ def save_checkpoint(model: nn.Module, stem: Path, record: Mapping) -> dict:
     package version are added here.
     """
     weights = stem.with_suffix(".safetensors")
-    temporary = weights.with_name(f".{weights.name}.tmp")
     tensors = {key: value.detach().cpu().contiguous() for key, value in model.state_dict().items()}
-    save_file(tensors, str(temporary), metadata={"format": CHECKPOINT_FORMAT})
-    os.replace(temporary, weights)
+    with replacing(weights) as temporary:
+        save_file(tensors, str(temporary), metadata={"format": CHECKPOINT_FORMAT})
     sidecar = {**record, "format": CHECKPOINT_FORMAT, "package_version": __version__, "weights_sha256": sha256_file(weights)}
     write_json(sidecar_path(weights), sidecar)
     return sidecar
@@ -150,9 +143,8 @@ def _plain_state(path: Path) -> dict[str, torch.Tensor]:
 
 def save_resume_state(path: Path, state: Mapping) -> None:
     """Write the resume state (tensors, numbers, strings, lists, dicts) atomically with ``torch.save``."""
-    temporary = path.with_name(f".{path.name}.tmp")
-    torch.save({**state, "format": RESUME_FORMAT}, temporary)
-    os.replace(temporary, path)
+    with replacing(path) as temporary:
+        torch.save({**state, "format": RESUME_FORMAT}, temporary)
 
 
 def load_resume_state(path: Path) -> dict:

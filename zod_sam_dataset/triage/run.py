@@ -13,7 +13,8 @@ from pathlib import Path
 
 import yaml
 
-from ..builders.manifest import dump_json, write_atomic
+from ..atomic import write_atomic
+from ..builders.manifest import dump_json
 from ..geometry import output_size
 from ..png import PngError, decode_png
 from .config import TriageConfig
