@@ -24,7 +24,7 @@ import numpy as np
 
 from zod_sam_dataset import pipeline
 from zod_sam_dataset.builders.examples import examples_table
-from zod_sam_dataset.builders.zod_sam import rows_schema
+from zod_sam_dataset.builders.zod_schema import rows_schema
 from zod_sam_dataset.config import ZodBuildConfig, predictor_config
 from zod_sam_dataset.predictors import make_predictor
 from zod_sam_dataset.sources.synthetic_zod import tree_name, write_synthetic_zod

@@ -74,7 +74,7 @@ def test_shards_carry_the_features_and_the_label_info(built_zod_sam):
     """Without the card, datasets still reads Array2D / ClassLabel from a shard; the label ids ride along."""
     import datasets
 
-    from zod_sam_dataset.builders.zod_sam import LABEL_INFO_KEY, label_info, zod_sam_features
+    from zod_sam_dataset.builders.zod_schema import LABEL_INFO_KEY, label_info, zod_sam_features
 
     out, _ = built_zod_sam
     for shard in (out / "data").rglob("*.parquet"):

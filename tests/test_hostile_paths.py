@@ -406,9 +406,9 @@ def test_resolve_inside(tmp_path):
 
 
 def test_a_plan_whose_ids_cannot_name_files_is_refused_and_writes_nothing(small_build_config, tmp_path):
-    from zod_sam_dataset.builders.build import _read_plan
+    from zod_sam_dataset.builders.run import read_plan
     from zod_sam_dataset.builders.work import BuildError, BuildPlan, batch_stem, commit_batch, figure_name, make_plan
-    from zod_sam_dataset.builders.zod_sam import rows_schema
+    from zod_sam_dataset.builders.zod_schema import rows_schema
 
     with pytest.raises(UnsafeNameError, match=r"frame id '\.\./\.\./x/ESCAPED' cannot name a file"):
         make_plan(small_build_config, ["000001", "../../x/ESCAPED"], ["frames-384"], split_mode="stratified", synthetic=False)
@@ -427,7 +427,7 @@ def test_a_plan_whose_ids_cannot_name_files_is_refused_and_writes_nothing(small_
     (work / "plan.json").write_text(json.dumps(data))
     with pytest.raises(BuildError, match=r"unreadable build plan .*frame id '\.\./\.\./\.\./\.\./x/ESCAPED' cannot name a file"):
         BuildPlan.from_file(work / "plan.json")
-    assert _read_plan(work) is None  # a resume takes it as another build's plan, and refuses
+    assert read_plan(work) is None  # a resume takes it as another build's plan, and refuses
 
 
 def _rewrite_frame_id(out: Path, geometry: str, split: str, frame_id: str) -> str:

@@ -14,7 +14,7 @@ import pytest
 
 from zod_sam_dataset.builders.examples import examples_table
 from zod_sam_dataset.builders.parquet import ROW_GROUP_ROWS, shard_tasks, write_shard
-from zod_sam_dataset.builders.zod_sam import LABEL_INFO_KEY, label_info, rows_schema, zod_sam_features
+from zod_sam_dataset.builders.zod_schema import LABEL_INFO_KEY, label_info, rows_schema, zod_sam_features
 from zod_sam_dataset.hashing import sha256_file
 from zod_sam_dataset.pipeline import annotate_frame, render_examples
 from zod_sam_dataset.predictors import make_predictor

@@ -56,14 +56,15 @@ split_fractions: [0.6, 0.2, 0.2]
 
 #: config_hash of build configs as the lax (pre-strict) parser gave them: the fingerprints of existing
 #: datasets, which strict parsing must not move.
-# SAM configs changed once on purpose: issue 21 added the identity fields encoder and encoder_batch.
+# SAM configs changed once on purpose: issue 21 added the identity fields encoder and encoder_batch; the ZOD
+# configs once more: issue 19 added their `dataset` field ("zod-sam", as Iseauto configs always had).
 PINNED_HASHES = {
-    "zod": "3c0c851594f0d8f06a49418f57d890a8881f37a0af8a0ccfa37dbafb0e6fa23e",
-    "zod_grabcut": "9f81f2f05984ef0cb06fbc559eba2095a148a65328a733eb12a1aee7ca026a45",
-    "zod_box": "e79a5c392abe4681d6c2ac9373f14f4b4c7ba89d4f2796e399f0b514defd733a",
+    "zod": "c87a1e777365f9b6f48716ee6d71976b7eecb8a999741f9b2dfee3a28a95c293",
+    "zod_grabcut": "86a96264886b2528a13e705a149ba36881bbad682246c9dc2875e7a771e74422",
+    "zod_box": "fb270c21b91ef75ac7fad84041138e449d9402923cf1cef34dc1907061954869",
     "iseauto": "183aeec239e360756506b368e297e082eb8ecc02167b0fd932276c2bfd068b98",
     "iseauto_grabcut": "3d6b84db1b994bb423391edf48b885993a9d732efb79330b4100232dc685084d",
-    "rich_yaml": "5b9e0bfd72c55e99b50664b1ac134a9623eb8f3d8942863777902acae5c5c6de",
+    "rich_yaml": "1613c43e6766c8d9a1af549e79e39364ce32c3ebf3f96d0712d40027df352a25",
 }
 
 

@@ -270,14 +270,11 @@ def cmd_stats(args: argparse.Namespace) -> int:
     return 0
 
 
-def _dataset_of(out: Path) -> str | None:
-    """The ``dataset`` its manifest names (``zod-sam``, ``iseauto-sam``), None without a readable manifest."""
-    import json
+def _dataset_of(out: Path) -> str:
+    """The dataset of the folder ``out`` (``zod-sam``, ``iseauto-sam``): :func:`.builders.recipes.dataset_of`."""
+    from .builders.recipes import dataset_of
 
-    try:
-        return json.loads((out / "manifest.json").read_text(encoding="utf-8")).get("dataset")
-    except (OSError, ValueError, AttributeError):
-        return None
+    return dataset_of(out).name
 
 
 def cmd_push(args: argparse.Namespace) -> int:

@@ -372,6 +372,7 @@ class ZodSourceConfig(StrictModel):
 class ZodBuildConfig(StrictModel):
     """Everything that determines a ZOD-SAM build's output (hashed into the dataset fingerprint)."""
 
+    dataset: Literal["zod-sam"] = "zod-sam"
     source: ZodSourceConfig = ZodSourceConfig()
     prompts: PromptConfig = PromptConfig()
     predictor: PredictorConfig = SamPredictorConfig()
@@ -431,6 +432,20 @@ class IseautoBuildConfig(StrictModel):
         if any(f < 0 for f in value) or abs(sum(value) - 1.0) > 1e-9:
             raise ValueError(f"split_fractions must be non-negative and sum to 1, got {value}")
         return value
+
+
+#: The build config class of each dataset, by the configs' ``dataset`` field (the recipes' keys,
+#: :data:`.builders.recipes.RECIPES`).
+BUILD_CONFIGS: dict[str, type[BaseModel]] = {"zod-sam": ZodBuildConfig, "iseauto-sam": IseautoBuildConfig}
+
+
+def build_config_class(data: dict) -> type[BaseModel]:
+    """The build config class of config data by its ``dataset`` field (``zod-sam`` when absent: the
+    configs of zod-sam 0.3 and older ZOD-SAM plans carry none)."""
+    dataset = data.get("dataset", "zod-sam")
+    if dataset not in BUILD_CONFIGS:
+        raise ConfigError(f"dataset: unknown dataset {dataset!r}; known: {', '.join(BUILD_CONFIGS)}")
+    return BUILD_CONFIGS[dataset]
 
 
 def canonical_json(config: BaseModel) -> str:
@@ -535,7 +550,7 @@ def parse_config(cls: type[T], data: dict, origin: str = "<dict>") -> T:
 MAX_CONFIG_BYTES = 1 << 20
 
 
-def _unique_keys(pairs: list[tuple[str, Any]]) -> dict:
+def unique_keys(pairs: list[tuple[str, Any]]) -> dict:
     """``json.loads`` object hook: a dict of ``pairs``, refusing a key given twice."""
     data: dict = {}
     for key, value in pairs:
@@ -636,7 +651,7 @@ def read_config_file(path: str | Path) -> dict:
         if path.suffix.lower() in (".yaml", ".yml"):
             data = _yaml_mapping(text)
         else:
-            data = json.loads(text, object_pairs_hook=_unique_keys)
+            data = json.loads(text, object_pairs_hook=unique_keys)
     except Exception as error:  # yaml.YAMLError / json.JSONDecodeError / a duplicate key / RecursionError
         raise ConfigError(f"malformed config file {path}: {' '.join(str(error).split())}") from None
     if data is None:

@@ -23,7 +23,7 @@ from ..version import DatasetVersion
 from .dataset_info import HOMEPAGE, ZOD_HOMEPAGE, dataset_license, synthetic_origin
 from .figures import UNPROMPTED_COLOUR
 from .work import BuildPlan
-from .zod_sam import label_info, zod_sam_features
+from .zod_schema import label_info, zod_sam_features
 
 
 @dataclass(frozen=True)

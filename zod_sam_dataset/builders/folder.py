@@ -6,9 +6,11 @@ fixed row-group size, no timestamps), ``README.md`` (the card, :mod:`.card`), ``
 that streams its rows batch by batch, so memory does not grow with the number of frames and a build's
 worker processes can write the shards in parallel.
 
-:func:`assemble` runs the steps in order: collect the batch records, sort built from skipped frames,
-assign the splits, write the shards, copy the figures, write the build report (with Table I), the card
-and last the manifest (so a folder with a manifest is complete).
+:func:`assemble` runs the steps in order, for any dataset (its :class:`.recipe.DatasetRecipe` gives the
+parts that differ): collect the batch records, sort built from skipped frames, assign the splits (the
+recipe's), write the shards, copy the figures, the recipe's sections (Table I or the refinement summary,
+its figures, the card), write the build report, the card and last the manifest (so a folder with a
+manifest is complete).
 """
 
 from __future__ import annotations
@@ -22,20 +24,16 @@ import pyarrow as pa
 
 from ..atomic import write_atomic
 from ..filetree import remove_tree
-from ..splits import SPLITS, assign_splits
+from ..splits import SPLITS
 from ..version import DatasetVersion
-from .card import CardFacts, render_card
 from .manifest import MANIFEST_FORMAT, MANIFEST_NAME, dump_json, hash_outputs, software_versions, thread_counts
 from .parquet import ShardTask, shard_tasks, write_shard
-from .table_one import stats_geometry, table_one_of_records
+from .recipe import Assembled, DatasetRecipe
 from .work import BuildError, BuildPlan, batch_stem, done_batches, figure_name, read_batch_records
-from .zod_sam import rows_schema
 
 REPORT_NAME = "build_report.json"
 CARD_NAME = "README.md"
 OUTPUT_NAMES = ("data", "figures", CARD_NAME, REPORT_NAME, MANIFEST_NAME)
-#: The card's plot of frame quality per condition (docs/method.md section 11).
-QUALITY_FIGURE = "figures/quality.png"
 
 #: (work dir, batch stem, the batch's frame records) of one committed batch.
 Batch = tuple[Path, str, list[dict]]
@@ -74,17 +72,6 @@ def partition_records(out: Path, plan: BuildPlan, batches: Sequence[Batch]) -> t
         write_atomic(out / REPORT_NAME, dump_json({"planned": len(plan.frame_ids), "built": 0, "skipped": skipped}))
         raise BuildError(f"none of the {len(plan.frame_ids)} frames could be built; reasons in {out / REPORT_NAME}")
     return built, skipped
-
-
-def split_frames(plan: BuildPlan, built: dict[str, dict]) -> dict[str, str]:
-    """Frame id -> split: the curated lists, or the seeded stratified split of the config."""
-    config = plan.build_config
-    return assign_splits(
-        {f: (r["condition"], r["classes"]) for f, r in built.items()},
-        curated=plan.split_mode == "curated",
-        fractions=config.split_fractions,
-        seed=config.split_seed,
-    )
 
 
 @dataclass(frozen=True)
@@ -126,14 +113,11 @@ def write_shards(
     batches: Sequence[Batch],
     splits: dict[str, str],
     map_tasks: Callable[[Callable, Iterable], Iterable],
-    schema: pa.Schema | None = None,
+    schema: pa.Schema,
 ) -> WrittenShards:
-    """Write ``data/<config>/`` for every config of the plan (replacing old shards) through ``map_tasks``.
-
-    ``schema``: of the rows (default ZOD-SAM's :func:`.zod_sam.rows_schema`).
-    """
+    """Write ``data/<config>/`` for every config of the plan (replacing old shards) through ``map_tasks``;
+    ``schema``: of the rows (the recipe's)."""
     remove_tree(out / "data")
-    schema = schema or rows_schema()
     tasks = [(geometry, split, task) for geometry in plan.geometries for split, task in _shard_tasks(out, geometry, batches, splits, schema)]
     split_bytes = {g: {s: 0 for s in SPLITS if s in splits.values()} for g in plan.geometries}
     sizes, digests = dict.fromkeys(plan.geometries, 0), {}
@@ -157,18 +141,6 @@ def copy_figures(out: Path, plan: BuildPlan, work_dirs: Sequence[Path], built: d
             write_atomic(target, source.read_bytes())
             figures.append(target.relative_to(out).as_posix())
     return figures
-
-
-def write_quality_figure(out: Path, plan: BuildPlan) -> dict:
-    """The triage quality summary of the written shards (:func:`..triage.summary.quality_table`, built-in
-    weights) for the card, with its plot written to :data:`QUALITY_FIGURE`."""
-    from ..triage.summary import quality_plot, quality_table
-    from .figures import encode_png
-
-    geometry = "frames-768" if "frames-768" in plan.geometries else plan.geometries[0]
-    quality = quality_table(out, geometry, backend=plan.build_config.predictor.backend)
-    write_atomic(out / QUALITY_FIGURE, encode_png(quality_plot(quality)))
-    return quality
 
 
 def write_manifest(
@@ -210,6 +182,7 @@ def write_manifest(
 
 
 def assemble(
+    recipe: DatasetRecipe,
     out: str | Path,
     plan: BuildPlan,
     work_dirs: Sequence[Path],
@@ -218,7 +191,8 @@ def assemble(
     map_tasks: Callable[[Callable, Iterable], Iterable] = map,
     runtime: Sequence[dict] = (),
 ) -> dict:
-    """Write the dataset folder ``out`` from the committed batches in ``work_dirs``; returns the report.
+    """Write the dataset folder ``out`` of ``recipe``'s dataset from the committed batches in ``work_dirs``;
+    returns the report.
 
     ``input_digests_extra`` adds inputs read outside the frames (the index json), path -> sha256;
     ``runtime`` the run-time records of the runs (manifest ``runtime``).
@@ -228,25 +202,23 @@ def assemble(
     out = Path(out)
     batches = collect_records(plan, work_dirs)
     built, skipped = partition_records(out, plan, batches)
-    splits = split_frames(plan, built)
+    splits = recipe.split_frames(plan, built)
     counts = {s: sum(1 for v in splits.values() if v == s) for s in SPLITS}
-    shards = write_shards(out, plan, batches, splits, map_tasks)
+    shards = write_shards(out, plan, batches, splits, map_tasks, recipe.rows_schema())
     figures = copy_figures(out, plan, work_dirs, built)
-    quality = write_quality_figure(out, plan)
-    geometry = stats_geometry(plan)
-    table = table_one_of_records(built, geometry)
     version = DatasetVersion.of_build(plan.fingerprint)
+    assembled = Assembled(built, skipped, counts, shards.split_bytes, shards.download_sizes, figures, version, REPORT_NAME)
+    sections = recipe.sections(out, plan, assembled)
     report = {
         "planned": len(plan.frame_ids),
         "built": len(built),
         "skipped": skipped,
         "notes": {frame_id: r["notes"] for frame_id, r in sorted(built.items()) if r.get("notes")},  # built, with problems
         "splits": counts,
-        "table_one": {"config": geometry, "label": "camera_label", "rows": table},
+        **sections.report,
     }
     write_atomic(out / REPORT_NAME, dump_json(report))
-    facts = CardFacts(counts, shards.split_bytes, shards.download_sizes, table, geometry, version, figures, len(built), len(skipped), REPORT_NAME, quality)
-    write_atomic(out / CARD_NAME, render_card(plan, facts).encode("utf-8"))
-    outputs = {**shards.digests, **hash_outputs(out, figures + [QUALITY_FIGURE, REPORT_NAME, CARD_NAME])}
+    write_atomic(out / CARD_NAME, sections.card.encode("utf-8"))
+    outputs = {**shards.digests, **hash_outputs(out, figures + [*sections.files, REPORT_NAME, CARD_NAME])}
     write_manifest(out, plan, version, built, skipped, outputs, input_digests_extra or {}, runtime)
     return report

@@ -1,4 +1,4 @@
-"""Iseauto-SAM: the Iseauto recordings with SAM-refined manual labels, on the ZOD-SAM build machinery.
+"""The Iseauto-SAM recipe (:data:`ISEAUTO_SAM`): the Iseauto recordings with SAM-refined manual labels.
 
 docs/method.md section 8. Per frame: read the released layout (:mod:`..sources.iseauto`), refine the
 manual map (:func:`..refine.refine_label`), render the two geometries (``frames-768``: short side 768,
@@ -7,7 +7,8 @@ camera-aligned axes, :class:`..config.IseautoLidarConfig`). Columns: ``frame_id`
 ``image``, ``manual_label``, ``refined_label``, ``lidar_image``, ``lidar_points``, ``refine_changes``
 (pixels ``added`` and ``removed`` at the image's own resolution).
 
-The build goes through the same steps as ZOD-SAM (:mod:`.build`, :mod:`.work`, :mod:`.folder`): a plan
+Columns: :mod:`.iseauto_schema`. The build is the shared one (:func:`.run.run_build`, :mod:`.work`,
+:func:`.folder.assemble`): a plan
 whose identity is the config, frame list and weights; frame batches committed atomically by worker
 processes (so ``--num-proc`` and ``--shard`` do not change a byte, a killed build resumes); Parquet
 shards, card, build report and manifest; the folder lock and the replace-by-swap of a finished dataset.
@@ -17,10 +18,8 @@ and is recorded in the report's ``notes``.
 
 from __future__ import annotations
 
-import json
 import string
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,7 +29,8 @@ import numpy as np
 import pyarrow as pa
 import yaml
 
-from ..config import MODEL_BACKENDS, IseautoBuildConfig, parse_config, with_runtime
+from ..atomic import write_atomic
+from ..config import IseautoBuildConfig
 from ..geometry import output_size, resize_image, resize_label
 from ..hashing import sha256_file
 from ..lidar import ProjectedPoints, rasterise
@@ -40,68 +40,24 @@ from ..sources.frame import FrameError
 from ..sources.iseauto import IseautoFrame, IseautoSource, published_splits, sequence_disjoint_split
 from ..sources.synthetic.marker import synthetic_inputs
 from ..splits import SPLITS
-from ..taxonomy import ISEAUTO_CONDITIONS, ISEAUTO_LABEL_NAMES, id2label, training_class_remaps
+from ..taxonomy import ISEAUTO_CONDITIONS, ISEAUTO_LABEL_NAMES
 from ..version import DatasetVersion
 from .dataset_info import synthetic_origin
-from .examples import PNG_PARAMS, POINT_FIELDS, png_bytes, read_in_groups
+from .cache import cached_tree
+from .examples import PNG_PARAMS, png_bytes, read_in_groups
 from .figures import encode_png
-from .folder import CARD_NAME, REPORT_NAME, collect_records, copy_figures, partition_records, write_manifest, write_shards
-from ..atomic import write_atomic
-from .manifest import dump_json, hash_outputs
-from .work import BuildError, BuildPlan, _relative_to, commit_batch, figure_name, make_plan
+from .iseauto_schema import DESCRIPTION, LABEL_COLUMNS, iseauto_sam_features, label_info, rows_schema
+from .recipe import Assembled, DatasetRecipe, FramePlan, Sections
+from .run import run_build
+from .work import DEFAULT_BATCH_FRAMES, BuildError, BuildPlan, BuildWorkers, commit_batch, figure_name, relative_path
 
-DATASET = "iseauto-sam"
 GEOMETRIES: tuple[str, ...] = ("frames-768", "frames-384")
-LABEL_COLUMNS: tuple[str, ...] = ("manual_label", "refined_label")
 #: Overlay colours (RGB) of the Iseauto ids 0 background, 1 vehicle, 2 human.
 ISEAUTO_COLOURS = np.array([(0, 0, 0), (255, 0, 0), (0, 255, 0)], dtype=np.uint8)
 _LABEL_PNG = PNG_PARAMS["sam_label"]
 _ALPHA = 0.5
 
-DESCRIPTION = (
-    "Iseauto-SAM: the Iseauto camera-LiDAR recordings (day/night, fair/rain) with their manual vehicle/human "
-    "labels refined at the object edges by Segment Anything (docs/method.md section 8); the manual map, the "
-    "refined map, the per-frame change counts, the LiDAR image and the projected LiDAR points."
-)
-
-
-# --- columns -------------------------------------------------------------------------------------
-
-
-def iseauto_sam_features():
-    """The ``datasets.Features`` of both geometries (``datasets`` imported here: workers never call it)."""
-    import datasets
-
-    return datasets.Features(
-        {
-            "frame_id": datasets.Value("string"),
-            "condition": datasets.ClassLabel(names=list(ISEAUTO_CONDITIONS)),
-            "image": datasets.Image(),
-            "manual_label": datasets.Image(),
-            "refined_label": datasets.Image(),
-            "lidar_image": datasets.Image(),
-            "lidar_points": datasets.Array2D(shape=(None, len(POINT_FIELDS)), dtype="float32"),
-            "refine_changes": {"added": datasets.Value("int64"), "removed": datasets.Value("int64")},
-        }
-    )
-
-
-def rows_schema() -> pa.Schema:
-    """The Arrow schema of the rows (:func:`.zod_sam.storage_schema`, as for ZOD-SAM)."""
-    from .zod_sam import storage_schema
-
-    return storage_schema(iseauto_sam_features(), DATASET, label_info())
-
-
-def label_info() -> dict:
-    """The label ids and names of Iseauto-SAM, machine-readable (as :func:`.zod_sam.label_info`): the
-    card and every shard's schema carry it."""
-    return {
-        "id2label": id2label("iseauto"),
-        "label_columns": list(LABEL_COLUMNS),
-        "conditions": list(ISEAUTO_CONDITIONS),
-        "training_presets": training_class_remaps("iseauto"),
-    }
+# --- examples -------------------------------------------------------------------------------------
 
 
 def camera_axes(xyz: np.ndarray) -> np.ndarray:
@@ -191,22 +147,17 @@ def before_after_figure(frame: IseautoFrame, refinement: Refinement, width: int 
 # --- batches -------------------------------------------------------------------------------------
 
 
-def plan_config(plan: BuildPlan, runtime: dict | None = None) -> IseautoBuildConfig:
-    """The :class:`IseautoBuildConfig` of an Iseauto-SAM plan (with ``runtime``'s run-time fields)."""
-    return parse_config(IseautoBuildConfig, with_runtime(json.loads(plan.config), runtime or {}), origin="plan")
-
-
 def label_pixels(label: np.ndarray) -> list[int]:
     """Pixels of each Iseauto id 0, 1, 2 in ``label``."""
     return np.bincount(label.reshape(-1), minlength=len(ISEAUTO_LABEL_NAMES))[: len(ISEAUTO_LABEL_NAMES)].tolist()
 
 
 class IseautoBatchWorker:
-    """Processes batches of one Iseauto-SAM plan (the counterpart of :class:`.work.BatchWorker`)."""
+    """Processes batches of one Iseauto-SAM plan (as :class:`.zod_worker.ZodBatchWorker` does ZOD-SAM's)."""
 
     def __init__(self, plan: BuildPlan, root: str | Path, work: str | Path, schema: pa.Schema, runtime: dict):
         self.plan = plan
-        self.config = plan_config(plan, runtime)
+        self.config = plan.run_config(runtime)
         self.root = Path(root)
         self.work = Path(work)
         self.schema = schema
@@ -215,7 +166,7 @@ class IseautoBatchWorker:
 
     def _record(self, outcome: IseautoOutcome) -> dict:
         if outcome.error is not None:
-            file = _relative_to(outcome.error.path, self.root)
+            file = relative_path(outcome.error.path, self.root)
             return {"frame_id": outcome.frame_id, "status": "skipped", "reason": outcome.error.reason, "file": file}
         frame, refinement = outcome.frame, outcome.refinement
         return {
@@ -365,9 +316,9 @@ def _front_matter(plan: BuildPlan, counts: dict[str, int], split_bytes: dict, si
     return yaml.safe_dump(data, sort_keys=False, allow_unicode=True).rstrip("\n")
 
 
-def render_card(plan: BuildPlan, counts, split_bytes, sizes, summary, figures: list[str], built: int, skipped: int) -> str:
+def render_card(plan: BuildPlan, counts, split_bytes, sizes, summary, figures: list[str], built: int, skipped: int, report_name: str) -> str:
     """The dataset card (``README.md``) of an Iseauto-SAM folder."""
-    config = plan_config(plan)
+    config = plan.build_config
     version = DatasetVersion.of_build(plan.fingerprint)
     split_note = (
         "the published Iseauto lists (`train.txt`, `validation.txt`, `test_<condition>.txt`; note that they put frames of one recording in train and test)."
@@ -393,45 +344,25 @@ def render_card(plan: BuildPlan, counts, split_bytes, sizes, summary, figures: l
         fingerprint=plan.fingerprint,
         split_note=split_note,
         split_counts=", ".join(f"{s} {counts[s]:,}" for s in SPLITS),
-        report_note=f"{built} frames built, {skipped} skipped (reasons in `{REPORT_NAME}`).",
+        report_note=f"{built} frames built, {skipped} skipped (reasons in `{report_name}`).",
         summary_table=_summary_table(summary),
         figures="\n".join(f"![before and after {Path(f).stem}]({f})" for f in figures) or "(no figure: the first frames were skipped)",
     )
 
 
-def assemble(
-    out: str | Path,
-    plan: BuildPlan,
-    work_dirs: Sequence[Path],
-    input_digests_extra: dict[str, str] | None = None,
-    *,
-    map_tasks: Callable[[Callable, Iterable], Iterable] = map,
-    runtime: Sequence[dict] = (),
-) -> dict:
-    """Write the Iseauto-SAM folder ``out`` from the committed batches (the steps of :func:`.folder.assemble`)."""
-    out = Path(out)
-    batches = collect_records(plan, work_dirs)
-    built, skipped = partition_records(out, plan, batches)
-    config = plan_config(plan)
-    splits = split_frames(config, built)
-    counts = {s: sum(1 for v in splits.values() if v == s) for s in SPLITS}
-    shards = write_shards(out, plan, batches, splits, map_tasks, schema=rows_schema())
-    figures = copy_figures(out, plan, work_dirs, built)
-    summary = refinement_summary(built)
-    report = {
-        "planned": len(plan.frame_ids),
-        "built": len(built),
-        "skipped": skipped,
-        "notes": {f: r["notes"] for f, r in sorted(built.items()) if r.get("notes")},
-        "splits": counts,
-        "refinement": summary,
-    }
-    write_atomic(out / REPORT_NAME, dump_json(report))
-    card = render_card(plan, counts, shards.split_bytes, shards.download_sizes, summary, figures, len(built), len(skipped))
-    write_atomic(out / CARD_NAME, card.encode("utf-8"))
-    outputs = {**shards.digests, **hash_outputs(out, figures + [REPORT_NAME, CARD_NAME])}
-    write_manifest(out, plan, DatasetVersion.of_build(plan.fingerprint), built, skipped, outputs, input_digests_extra or {}, runtime)
-    return report
+def plan_splits(plan: BuildPlan, built: dict[str, dict]) -> dict[str, str]:
+    """Frame id -> split of the built frames of ``plan`` (:func:`split_frames` of its config)."""
+    return split_frames(plan.build_config, built)
+
+
+def sections(out: Path, plan: BuildPlan, assembled: Assembled) -> Sections:
+    """Iseauto-SAM's report keys (``refinement``) and its card."""
+    summary = refinement_summary(assembled.built)
+    card = render_card(
+        plan, assembled.counts, assembled.split_bytes, assembled.download_sizes, summary, assembled.figures,
+        len(assembled.built), len(assembled.skipped), assembled.report_name,
+    )
+    return Sections({"refinement": summary}, (), card)
 
 
 # --- the build -----------------------------------------------------------------------------------
@@ -442,9 +373,8 @@ EMBEDDED_SEED = 0
 
 def embedded_iseauto_root(frames: int = EMBEDDED_FRAMES, seed: int = EMBEDDED_SEED) -> Path:
     """The embedded default input: a small synthetic Iseauto tree, written once into the cache
-    (``<cache>/synthetic-iseauto-f<frames>-s<seed>``, :func:`.build.cached_tree`)."""
+    (``<cache>/synthetic-iseauto-f<frames>-s<seed>``, :func:`.cache.cached_tree`)."""
     from ..sources.synthetic_iseauto import write_synthetic_iseauto
-    from .build import cached_tree
 
     return cached_tree(f"synthetic-iseauto-f{frames}-s{seed}", lambda folder: write_synthetic_iseauto(folder, frames=frames, seed=seed))
 
@@ -461,6 +391,17 @@ def frames_of_argument(value: str | None, synthetic: bool) -> list[str] | None:
     return None if value == "all" else read_frame_list(value)
 
 
+def select_frames(root: Path, config: IseautoBuildConfig, frames: Sequence[str] | None, synthetic: bool, workers: BuildWorkers) -> FramePlan:
+    """The frames of an Iseauto-SAM build: ``frames`` (None: every frame of the tree), checked by
+    :func:`check_published`; a tree of ``zod-sam synth`` is recognised by its marker (carded as synthetic)."""
+    tree_ids = IseautoSource(root).frame_ids()
+    frame_ids = list(tree_ids) if frames is None else list(frames)
+    marker = {} if synthetic else synthetic_inputs(root, "iseauto")
+    synthetic = synthetic or bool(marker)
+    check_published(frame_ids, tree_ids, root, split=config.split, synthetic_tree=synthetic)
+    return FramePlan(frame_ids, config.split, synthetic, marker)
+
+
 def build_iseauto(
     out: str | Path,
     config: IseautoBuildConfig,
@@ -475,41 +416,25 @@ def build_iseauto(
     overwrite: bool = False,
     batch_frames: int | None = None,
     progress: Callable[[int], Callable[[int], None]] = lambda total: (lambda frames: None),
-    workers=None,
+    workers: BuildWorkers | None = None,
 ) -> dict | None:
-    """Build Iseauto-SAM from ``iseauto_root`` into ``out``; returns the build report (None for a shard build).
-
-    The folder rules, resume, shards and the replace-by-swap are those of :func:`.build.build_zod`.
+    """Build Iseauto-SAM from ``iseauto_root`` into ``out``: :func:`.run.run_build` of :data:`ISEAUTO_SAM`;
+    returns the build report (None for a shard build).
 
     Args:
         frames: frame ids (:func:`..sources.iseauto.read_frame_list`), or None for every frame of the tree.
-        Others as :func:`.build.build_zod`.
+        Others as :func:`.run.run_build`.
 
     Raises:
         BuildError: bad or locked output folder, incompatible plan, frames not in the tree (or not in
-            the published split with ``split: published``), bad shard spec, a device the machine lacks.
+            the published split with ``split: published``), bad shard spec.
+        DeviceError: a ``predictor.device`` the machine lacks.
         IseautoSourceError: the root has no ``labeled/`` folder.
     """
-    from .build import RunOptions, build_in_folder, prepare_run
-    from .lock import folder_lock
-    from .output import claim_output
-    from .work import DEFAULT_BATCH_FRAMES, BuildWorkers
-
-    out, root = Path(out), Path(iseauto_root)
-    weights, worker_runtime, runtime_record = prepare_run(config, num_proc, shard)
-    tree_ids = IseautoSource(root).frame_ids()
-    frame_ids = list(tree_ids) if frames is None else list(frames)
-    marker = {} if synthetic else synthetic_inputs(root, "iseauto")  # a tree of `zod-sam synth`: carded as synthetic
-    synthetic = synthetic or bool(marker)
-    check_published(frame_ids, tree_ids, root, split=config.split, synthetic_tree=synthetic)
-    if not frame_ids:
-        raise BuildError("no frames to build (empty frame list or tree)")
-    plan = make_plan(config, frame_ids, geometries, split_mode=config.split, synthetic=synthetic,
-                     batch_frames=batch_frames or DEFAULT_BATCH_FRAMES, inputs=marker, weights=weights)
-    started_here = BuildWorkers(num_proc, uses_torch=config.predictor.backend in MODEL_BACKENDS) if workers is None else None
-    with folder_lock(out, action="build"), started_here or nullcontext(workers) as workers:
-        options = RunOptions(resume, overwrite, shard, progress)
-        return build_in_folder(out, plan, claim_output(out), root, workers, (worker_runtime, runtime_record), IseautoBatchWorker, rows_schema(), options)
+    return run_build(
+        ISEAUTO_SAM, out, config, root=iseauto_root, frames=frames, geometries=geometries, synthetic=synthetic, num_proc=num_proc,
+        shard=shard, resume=resume, overwrite=overwrite, batch_frames=batch_frames or DEFAULT_BATCH_FRAMES, progress=progress, workers=workers,
+    )
 
 
 # --- stats ---------------------------------------------------------------------------------------
@@ -519,12 +444,13 @@ def measure_label_shares(out: str | Path, geometry: str = "frames-384") -> dict[
     """Pixel shares (%) of background, vehicle and human in ``manual_label`` and ``refined_label`` per
     condition and ``all``, decoded from the built Parquet shards of ``geometry`` (row group by row group).
 
-    Raises FileNotFoundError when the geometry was not built, PngError / ValueError naming the shard for
-    an undecodable map or one with ids outside 0-2.
+    Raises FileNotFoundError when the geometry was not built, PngError / LabelMapError naming the shard
+    for an undecodable map or one with ids outside 0-2.
     """
     import pyarrow.parquet as pq
 
     from ..png import PngError, decode_png
+    from ..stats import LabelMapError
 
     shards = sorted((Path(out) / "data" / geometry).glob("*.parquet"))
     if not shards:
@@ -541,7 +467,7 @@ def measure_label_shares(out: str | Path, geometry: str = "frames-384") -> dict[
                 except PngError as error:
                     raise PngError(f"{shard} (row group {group}): {error}") from None
                 if counts.shape[1] > 3:
-                    raise ValueError(f"{shard} (row group {group}): a label map holds ids outside 0, 1, 2")
+                    raise LabelMapError(f"{shard} (row group {group}): a label map holds ids outside 0, 1, 2")
                 for name in (ISEAUTO_CONDITIONS[condition], "all"):
                     pixels[name] = pixels.get(name, 0) + counts
                     frames[name] = frames.get(name, 0) + 1
@@ -561,3 +487,23 @@ def format_label_shares(table: dict[str, dict]) -> str:
     for name, row in table.items():
         lines.append(f"| {name} | {row['frames']:,} | {row['manual']['vehicle']:.3f} | {row['refined']['vehicle']:.3f} | {row['manual']['human']:.3f} | {row['refined']['human']:.3f} |")
     return "\n".join(lines)
+
+
+ISEAUTO_SAM = DatasetRecipe(
+    name="iseauto-sam",
+    title="Iseauto-SAM",
+    taxonomy="iseauto",
+    config_class=IseautoBuildConfig,
+    features=iseauto_sam_features,
+    rows_schema=rows_schema,
+    label_info=label_info,
+    label_columns=LABEL_COLUMNS,
+    worker=IseautoBatchWorker,
+    select_frames=select_frames,
+    split_frames=plan_splits,
+    sections=sections,
+    embedded_root=embedded_iseauto_root,
+    measure_stats=measure_label_shares,
+    format_stats=format_label_shares,
+    stats_label="/".join(LABEL_COLUMNS),
+)

@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .. import __version__
 from ..atomic import write_atomic
-from ..config import ConfigError, IseautoBuildConfig, ZodBuildConfig, _unique_keys, identity_dict, parse_config
+from ..config import BUILD_CONFIGS, ConfigError, identity_dict, parse_config, unique_keys
 from ..errors import ZodSamError
 from ..filetree import entry_kind, walk
 from ..hashing import sha256_file
@@ -47,7 +47,7 @@ _DISTRIBUTIONS = {
 }
 
 
-def build_fingerprint(config: ZodBuildConfig, weights: Mapping[str, str] | None = None) -> str:
+def build_fingerprint(config: BaseModel, weights: Mapping[str, str] | None = None) -> str:
     """What decides a build's bytes, hashed: the builder's ``hash`` and the dataset version's build id.
 
     sha256 of the config without its run-time fields (:func:`..config.identity_dict`), the package
@@ -154,7 +154,7 @@ class ManifestModel(BaseModel):
 def load_json(path: Path) -> object:
     """The JSON document in the file ``path``; raises ValueError for malformed JSON or an object key given twice
     (``json`` would keep the last one silently), OSError when it cannot be read."""
-    return json.loads(path.read_text(encoding="utf-8"), object_pairs_hook=_unique_keys)
+    return json.loads(path.read_text(encoding="utf-8"), object_pairs_hook=unique_keys)
 
 
 def read_manifest(out: str | Path) -> ManifestModel:
@@ -245,8 +245,7 @@ def _config_problems(manifest: ManifestModel) -> list[str]:
     if manifest.versions.get("zod-sam-dataset") != __version__:
         return []  # another version's config fields and fingerprint cannot be recomputed here
     try:
-        cls = IseautoBuildConfig if manifest.dataset == "iseauto-sam" else ZodBuildConfig
-        config = parse_config(cls, manifest.config, origin="manifest.json config")
+        config = parse_config(BUILD_CONFIGS[manifest.dataset], manifest.config, origin="manifest.json config")
     except ConfigError as error:
         return [str(error)]
     if identity_dict(config) != manifest.config:

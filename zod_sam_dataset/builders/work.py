@@ -34,15 +34,10 @@ from pathlib import Path
 import pyarrow as pa
 
 from ..atomic import write_atomic
-from ..config import ZodBuildConfig, ZodSourceConfig, identity_dict, parse_config, with_runtime
+from ..config import build_config_class, identity_dict, parse_config, with_runtime
 from ..errors import ZodSamError
-from ..hashing import sha256_file
 from ..paths import file_name
-from ..predictors import make_predictor
-from ..sources.zod import ZodSource
-from ..stats import label_pixel_counts
-from .examples import class_ids_present, examples_table, generate_frames
-from .figures import encode_png, pipeline_figure
+from .examples import examples_table
 from .manifest import build_fingerprint, dump_json
 
 WORK_DIR = "_work"
@@ -64,7 +59,7 @@ class BuildPlan:
     """Everything that fixes a build's output, and nothing else (no paths, no run-time settings).
 
     Attributes:
-        config: canonical JSON of the :class:`ZodBuildConfig` without its run-time fields
+        config: canonical JSON of the build config (its ``dataset`` field names the recipe) without its run-time fields
             (:func:`..config.identity_dict`).
         fingerprint: :func:`.manifest.build_fingerprint` of the config and weights (includes the package version).
         frame_ids: planned frame ids, sorted.
@@ -95,17 +90,20 @@ class BuildPlan:
             batch_stem(batch)
 
     @property
-    def build_config(self) -> ZodBuildConfig:
-        """The config (run-time fields at their defaults: see :meth:`run_config`)."""
-        return parse_config(ZodBuildConfig, json.loads(self.config), origin="plan")
+    def build_config(self):
+        """The config, of its dataset's class (:func:`..config.build_config_class`; run-time fields at
+        their defaults: see :meth:`run_config`)."""
+        data = json.loads(self.config)
+        return parse_config(build_config_class(data), data, origin="plan")
 
-    def run_config(self, runtime: dict) -> ZodBuildConfig:
+    def run_config(self, runtime: dict):
         """The config with the run-time fields of ``runtime`` (:func:`..config.runtime_dict` data)."""
-        return parse_config(ZodBuildConfig, with_runtime(json.loads(self.config), runtime), origin="plan + run-time settings")
+        data = with_runtime(json.loads(self.config), runtime)
+        return parse_config(build_config_class(data), data, origin="plan + run-time settings")
 
     @property
     def dataset(self) -> str:
-        """The dataset the plan builds: its config's ``dataset`` (``iseauto-sam``: IseautoBuildConfig), else ``zod-sam``."""
+        """The dataset the plan builds: its config's ``dataset`` (``zod-sam`` in plans made before configs carried one)."""
         return json.loads(self.config).get("dataset", "zod-sam")
 
     @property
@@ -143,7 +141,7 @@ class BuildPlan:
 
 
 def make_plan(
-    config: ZodBuildConfig,
+    config,
     frame_ids: Iterable[str],
     geometries: Sequence[str],
     *,
@@ -153,7 +151,8 @@ def make_plan(
     inputs: dict[str, str] | None = None,
     weights: dict[str, str] | None = None,
 ) -> BuildPlan:
-    """A :class:`BuildPlan` for ``frame_ids`` (sorted and de-duplicated); ``inputs``/``weights`` as in BuildPlan.
+    """A :class:`BuildPlan` of the build ``config`` (any dataset's) for ``frame_ids`` (sorted and
+    de-duplicated); ``inputs``/``weights`` as in BuildPlan.
 
     ``batch_frames`` is rounded up to a multiple of the predictor's ``encoder_batch``, so that the frames
     sharing an encoder forward (:func:`.examples.read_in_groups`, within a batch) are the same chunks of
@@ -199,66 +198,12 @@ def read_batch_records(work: Path, stem: str) -> list[dict]:
     return json.loads((work / "batches" / f"{stem}.json").read_text(encoding="utf-8"))
 
 
-def _relative_to(path: str | None, root: Path) -> str | None:
+def relative_path(path: str | None, root: Path) -> str | None:
     """``path`` relative to ``root`` (POSIX) when it lies under it, else as given; None stays None."""
     if path is None:
         return None
     relative = os.path.relpath(os.path.abspath(path), os.path.abspath(root))
     return Path(path).as_posix() if relative.startswith("..") else Path(relative).as_posix()
-
-
-class BatchWorker:
-    """Processes batches of one plan: owns a :class:`ZodSource` and its own predictor (one per process).
-
-    ``schema``: the Arrow schema of the rows, ``runtime`` the run-time settings (see :class:`BatchContext`).
-    """
-
-    def __init__(self, plan: BuildPlan, zod_root: str | Path, work: str | Path, schema: pa.Schema, runtime: dict):
-        self.plan = plan
-        self.config = plan.run_config(runtime)
-        self.root = Path(zod_root)
-        self.work = Path(work)
-        self.schema = schema
-        self.source = ZodSource(self.root, self.config.source, self.config.lidar)
-        self.predictor = make_predictor(self.config.predictor)
-
-    def run(self, batch: Sequence[str]) -> int:
-        """Process and commit one batch; returns its number of frames."""
-        rows: dict[str, list[dict]] = {g: [] for g in self.plan.geometries}  # unencoded examples
-        records = []
-        outcomes = generate_frames(self.source.read, batch, self.config, self.predictor, self.plan.geometries)
-        for outcome in outcomes:
-            if outcome.error is not None:
-                records.append(
-                    {
-                        "frame_id": outcome.frame_id,
-                        "status": "skipped",
-                        "reason": outcome.error.reason,
-                        "file": _relative_to(outcome.error.path, self.root),
-                    }
-                )
-                continue
-            first = outcome.examples[self.plan.geometries[0]]
-            records.append(
-                {
-                    "frame_id": outcome.frame_id,
-                    "status": "built",
-                    "condition": first["condition"],
-                    "classes": class_ids_present(first),
-                    "camera_label_pixels": {
-                        g: label_pixel_counts(ex["camera_label"]).tolist() for g, ex in outcome.examples.items()
-                    },
-                    "inputs": {p: sha256_file(self.root / p) for p in sorted(set(outcome.frame.input_files))},
-                    "notes": list(outcome.frame.notes),
-                }
-            )
-            for geometry, example in outcome.examples.items():
-                rows[geometry].append(example)
-            if outcome.frame_id in self.plan.figure_frames:
-                figure = pipeline_figure(outcome.frame, outcome.annotation, first["sam_label"], self.config.prompts.class_map)
-                write_atomic(self.work / "figures" / figure_name(outcome.frame_id), encode_png(figure))
-        commit_batch(self.work, self.schema, batch, rows, records)
-        return len(batch)
 
 
 def commit_batch(work: Path, schema: pa.Schema, batch: Sequence[str], rows: dict[str, list[dict]], records: list[dict]) -> None:
@@ -279,29 +224,30 @@ class BatchContext:
 
     Attributes:
         plan_file: the build's ``plan.json`` (read once per worker).
-        zod_root: the ZOD tree.
+        root: the source tree.
         work: the build's work folder.
-        schema: the Arrow schema of the rows (``zod_sam.rows_schema()``, made by the caller
+        schema: the Arrow schema of the rows (the recipe's ``rows_schema()``, made by the caller
             so that workers need not import ``datasets``).
         runtime: canonical JSON of the config's run-time fields (:func:`..config.runtime_dict`: the
             checkpoint's path, the device ...), which the plan leaves out.
-        worker: the dataset's batch worker class, made with (plan, root, work, schema, runtime dict):
-            :class:`BatchWorker` (ZOD-SAM) or ``iseauto_sam.IseautoBatchWorker`` (pickled by reference).
+        worker: the dataset's batch worker class (:attr:`.recipe.DatasetRecipe.worker`, pickled by
+            reference), made with (plan, root, work, schema, runtime dict); its ``run(batch)`` commits
+            the batch (:func:`commit_batch`) and returns its number of frames.
     """
 
     plan_file: str
-    zod_root: str
+    root: str
     work: str
     schema: pa.Schema
-    runtime: str = "{}"
-    worker: type = BatchWorker
+    runtime: str
+    worker: type
 
 
-_WORKER: tuple[BatchContext, BatchWorker] | None = None  # this process's worker and the context it serves
+_WORKER: tuple[BatchContext, object] | None = None  # this process's worker and the context it serves
 
 
 def _run_batch(task: tuple[BatchContext, tuple[str, ...]]) -> int:
-    """Process one batch with this process's BatchWorker, made on first use of its context.
+    """Process one batch with this process's batch worker, made on first use of its context.
 
     Made here rather than in a pool initializer: an initializer that raises (say, an unreadable SAM
     checkpoint) makes ``multiprocessing.Pool`` restart the worker forever, an exception here reaches
@@ -312,18 +258,8 @@ def _run_batch(task: tuple[BatchContext, tuple[str, ...]]) -> int:
     if _WORKER is None or _WORKER[0] != context:
         plan = BuildPlan.from_file(Path(context.plan_file))
         _WORKER = None  # release the previous predictor before loading the next
-        _WORKER = (context, context.worker(plan, context.zod_root, context.work, context.schema, json.loads(context.runtime)))
+        _WORKER = (context, context.worker(plan, context.root, context.work, context.schema, json.loads(context.runtime)))
     return _WORKER[1].run(batch)
-
-
-def list_frame_ids(zod_root: str, source: ZodSourceConfig) -> tuple[list[str], set[str]]:
-    """The tree's sorted frame ids (blacklisted ones excluded) and every id its index holds, through the
-    devkit; raises SourceError for a missing or bad index.
-
-    A task, so that the main process of a multi-process build need not import the devkit itself.
-    """
-    zod = ZodSource(Path(zod_root), source)
-    return zod.frame_ids(), zod.indexed_ids()
 
 
 def _limit_threads(threads: int, uses_torch: bool) -> None:
@@ -337,9 +273,9 @@ def _limit_threads(threads: int, uses_torch: bool) -> None:
         torch.set_num_threads(threads)
 
 
-#: Modules the forkserver imports once for all workers: the batch and shard code and the ZOD devkit
-#: (about 0.6 s to import). Not ``datasets``: workers do not need it.
-WORKER_PRELOAD = (__name__, f"{__package__}.parquet", "zod")
+#: Modules the forkserver imports once for all workers: the batch and shard code, ZOD-SAM's batch worker
+#: and the ZOD devkit (about 0.6 s to import). Not ``datasets``: workers do not need it.
+WORKER_PRELOAD = (__name__, f"{__package__}.parquet", f"{__package__}.zod_worker", "zod")
 
 
 class BuildWorkers:

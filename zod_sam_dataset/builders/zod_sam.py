@@ -1,8 +1,9 @@
-"""The ZOD-SAM Hugging Face builder: features, the two geometry configs, the Arrow schema of the rows.
+"""The ZOD-SAM Hugging Face builder: the two geometry configs over the dataset folder a build writes.
 
 ``ZodSam`` is a ``datasets.ArrowBasedBuilder`` made from plain arguments (the ZOD tree and a build
 config; datasets 5 loads no scripts): ``download_and_prepare`` builds the dataset folder with
 :func:`.build.build_zod` and serves its Parquet tables, so the builder and the folder hold the same rows.
+The columns are :mod:`.zod_schema`'s.
 """
 
 from __future__ import annotations
@@ -19,121 +20,13 @@ import pyarrow.parquet as pq
 from .. import __version__
 from ..config import ZodBuildConfig, load_config
 from ..hashing import sha256_file
-from ..prompts import DROP_REASONS
 from ..sources.synthetic.marker import synthetic_inputs
 from ..splits import SPLITS
 from ..version import DatasetVersion
-from ..taxonomy import CONDITIONS, LABEL_NAMES, id2label, training_class_remaps
-from ..triage.signals import SIGNAL_FIELDS
-from .examples import CLASS_LABEL_COLUMNS, POINT_FIELDS
+from .build import build_zod, predictor_weights
 from .dataset_info import zod_sam_info
 from .manifest import build_fingerprint
-
-DEFAULT_GEOMETRY = "frames-768"
-
-DESCRIPTION = (
-    "ZOD-SAM: dense segmentation labels for the Zenseact Open Dataset front camera, made from the 2D "
-    "object boxes with Segment Anything (priority-fused vehicle / sign / cyclist / pedestrian masks), "
-    "plus camera-only and LiDAR-only label maps, the LiDAR image and the projected LiDAR points."
-)
-
-
-#: The columns that hold ZOD-SAM label ids (:func:`label_info`'s ``id2label``); ``prompts.label`` is a ClassLabel.
-LABEL_COLUMNS: tuple[str, ...] = ("sam_label", "camera_label", "lidar_label", "prompts.label", "unprompted.label")
-#: Schema metadata key of :func:`label_info` in every Parquet shard.
-LABEL_INFO_KEY = "zod_sam"
-
-
-def label_info() -> dict:
-    """The label ids and names, machine-readable: what the dataset card and every shard's schema carry.
-
-    ``{"id2label": {id: name}, "label_columns": [...], "conditions": [...], "training_presets":
-    {preset: {"classes", "weights", "ignore_ids", "remap": {dataset id: training index}}}}``
-    (:func:`..taxonomy.training_class_remaps`; ignored ids map to 255). ``Image`` features cannot
-    carry class names, so the label maps' names live here; ``condition`` and ``prompts.label`` are
-    also ``ClassLabel`` features with these names.
-    """
-    return {
-        "id2label": id2label("zod"),
-        "label_columns": list(LABEL_COLUMNS),
-        "conditions": list(CONDITIONS),
-        "training_presets": training_class_remaps("zod"),
-    }
-
-
-def description() -> str:
-    """The builder's ``DatasetInfo.description``: :data:`DESCRIPTION` and the label ids (JSON)."""
-    return f"{DESCRIPTION} Label ids of {', '.join(LABEL_COLUMNS)}: {json.dumps(id2label('zod'))}."
-
-
-def zod_sam_features() -> datasets.Features:
-    """The columns of docs/format.md ("Columns"), identical for both geometries.
-
-    ``condition`` is a ``ClassLabel`` (names :data:`..taxonomy.CONDITIONS`, so ``train_test_split(
-    stratify_by_column="condition")`` works); ``lidar_points`` an ``Array2D`` of (K, 5) float32 rows
-    u, v, x, y, z (K varies per frame); each ``prompts`` record holds the prompt's quality signals
-    (:data:`..triage.signals.SIGNAL_FIELDS`, null where one does not apply; docs/format.md "Columns");
-    ``unprompted`` lists the annotated boxes of prompted classes that founded no prompt, with why
-    (``reason``: :data:`..prompts.DROP_REASONS`).
-    """
-    return datasets.Features(
-        {
-            "frame_id": datasets.Value("string"),
-            "condition": datasets.ClassLabel(names=list(CLASS_LABEL_COLUMNS["condition"])),
-            "time_of_day": datasets.Value("string"),
-            "scraped_weather": datasets.Value("string"),
-            "image": datasets.Image(),
-            "sam_label": datasets.Image(),
-            "camera_label": datasets.Image(),
-            "lidar_label": datasets.Image(),
-            "lidar_image": datasets.Image(),
-            "lidar_points": datasets.Array2D(shape=(None, len(POINT_FIELDS)), dtype="float32"),
-            "prompts": datasets.List(
-                {
-                    "box": datasets.List(datasets.Value("float32"), length=4),
-                    "label": datasets.ClassLabel(names=list(LABEL_NAMES)),
-                    "score": datasets.Value("float32"),
-                    **{name: datasets.Value("float32") for name in SIGNAL_FIELDS if name not in ("score", "depth_points")},
-                    "depth_points": datasets.Value("int32"),
-                }
-            ),
-            "unprompted": datasets.List(
-                {
-                    "box": datasets.List(datasets.Value("float32"), length=4),
-                    "label": datasets.ClassLabel(names=list(LABEL_NAMES)),
-                    "reason": datasets.ClassLabel(names=list(DROP_REASONS)),
-                }
-            ),
-        }
-    )
-
-
-def _storage_field(field: pa.Field) -> pa.Field:
-    """``field`` with an extension type replaced by its storage type plus the two field-metadata keys that
-    Arrow itself writes for an extension type: files written with it read back as the extension type
-    wherever ``datasets`` (which registers ``Array2D``) is imported."""
-    if not isinstance(field.type, pa.ExtensionType):
-        return field
-    extension = {b"ARROW:extension:name": field.type.extension_name.encode(), b"ARROW:extension:metadata": field.type.__arrow_ext_serialize__()}
-    return field.with_type(field.type.storage_type).with_metadata(extension)
-
-
-def storage_schema(features: datasets.Features, info_key: str, info: dict) -> pa.Schema:
-    """The Arrow schema of the rows a build writes (batch files and Parquet shards) for ``features``.
-
-    Each extension type (``Array2D``) becomes its storage type (:func:`_storage_field`), so that build
-    workers unpickle the schema without importing ``datasets``; the metadata keeps the features
-    (``huggingface``, from which ``datasets`` takes them, with or without the card) and adds ``info``
-    (the label ids and names) as JSON under ``info_key``.
-    """
-    schema = features.arrow_schema
-    return pa.schema([_storage_field(f) for f in schema], metadata={**schema.metadata, info_key: json.dumps(info)})
-
-
-def rows_schema() -> pa.Schema:
-    """The Arrow schema of ZOD-SAM rows: :func:`storage_schema` of :func:`zod_sam_features` with
-    :func:`label_info` under :data:`LABEL_INFO_KEY`."""
-    return storage_schema(zod_sam_features(), LABEL_INFO_KEY, label_info())
+from .zod_schema import DEFAULT_GEOMETRY, description, zod_sam_features
 
 
 class ZodSamConfig(datasets.BuilderConfig):
@@ -192,8 +85,6 @@ class ZodSam(datasets.ArrowBasedBuilder):
         num_proc: int = 1,
         **kwargs,
     ):
-        from .build import predictor_weights  # build imports this module
-
         self.zod_root = Path(zod_root)
         self.synthetic = bool(synthetic_inputs(self.zod_root, "zod"))  # a tree of `zod-sam synth`, by its marker
         self.build_config = config if isinstance(config, ZodBuildConfig) else ZodBuildConfig() if config is None else load_config(config)
@@ -213,8 +104,6 @@ class ZodSam(datasets.ArrowBasedBuilder):
         return zod_sam_info(description(), zod_sam_features(), DatasetVersion.of_build(self.fingerprint), synthetic=self.synthetic)
 
     def _split_generators(self, dl_manager):
-        from .build import build_zod  # build imports this module
-
         build_zod(self.build_dir, self.build_config, zod_root=self.zod_root, frames=self.frames, num_proc=self.num_proc, resume=True)
         folder = self.build_dir / "data" / self.config.name
         shards = {split: sorted(str(p) for p in folder.glob(f"{split}-*.parquet")) for split in SPLITS}

@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
+from ..builders.recipes import dataset_of
 from ..devices import check_device
 from ..errors import ZodSamError
 from ..hashing import sha256_file
@@ -430,7 +431,7 @@ def evaluate_split(
         check_device(device)  # before the split is opened: a device the machine lacks is one line, not a traceback
     evaluator = make_evaluator(preset, protocol)
     data = open_eval_split(dataset, config, split, target, cache_dir=cache_dir)
-    kind = "iseauto" if "manual_label" in data.dataset.column_names else "zod"
+    kind = dataset_of(dataset, data.dataset.column_names).taxonomy
     if evaluator.preset.dataset != kind:
         raise EvaluationError(f"preset {preset!r} maps {evaluator.preset.dataset} label ids, but {dataset} is a {kind} build: "
                               f"use a {kind}-* preset (e.g. {kind}-baseline)")
