@@ -62,7 +62,7 @@ class StrictModel(BaseModel):
     RUNTIME_FIELDS: ClassVar[tuple[str, ...]] = ()
 
 
-def _check_object_class(name: str) -> str:
+def check_object_class(name: str) -> str:
     if name not in taxonomy.OBJECT_CLASSES:
         raise ValueError(f"unknown class name {name!r}; known: {', '.join(taxonomy.OBJECT_CLASSES)}")
     return name
@@ -94,7 +94,7 @@ class PromptConfig(StrictModel):
     @classmethod
     def _min_sizes(cls, value: dict[str, float]) -> dict[str, float]:
         for name, size in value.items():
-            _check_object_class(name)
+            check_object_class(name)
             if size < 0:
                 raise ValueError(f"min_size[{name!r}] must be >= 0, got {size}")
         missing = set(taxonomy.OBJECT_CLASSES) - set(value)
@@ -304,7 +304,7 @@ class FusionConfig(StrictModel):
     @classmethod
     def _priority_is_permutation(cls, value: tuple[str, ...]) -> tuple[str, ...]:
         for name in value:
-            _check_object_class(name)
+            check_object_class(name)
         if sorted(value) != sorted(taxonomy.OBJECT_CLASSES):
             raise ValueError(f"priority must list each of {list(taxonomy.OBJECT_CLASSES)} exactly once, got {list(value)}")
         return value

@@ -196,14 +196,14 @@ def _unsafe_path(relative: str) -> bool:
 LISTED_FOLDERS = ("data", "figures")
 
 
-def verify(out: str | Path, zod_root: str | Path | None = None) -> list[str]:
+def verify(out: str | Path, root: str | Path | None = None) -> list[str]:
     """Check a built folder against its manifest; returns one line per problem (empty when it matches).
 
     Checks: every path stays inside the folder; every listed output is a regular file (not a symlink,
     FIFO, socket or device: none is read) and has its sha256; the card, the build report and a Parquet
     shard of every config are listed; nothing unlisted under ``data/`` or ``figures/`` but folders;
     the config is valid and, with the weights, gives the recorded fingerprint (for a folder built by
-    this package version: the fingerprint covers it). With ``zod_root``, every input is re-hashed too.
+    this package version: the fingerprint covers it). With the source tree ``root``, every input is re-hashed too.
     Raises :class:`ManifestError` when the manifest is missing or malformed (see :func:`read_manifest`).
     """
     out = Path(out)
@@ -221,8 +221,8 @@ def verify(out: str | Path, zod_root: str | Path | None = None) -> list[str]:
         else:
             problems.append(f"unlisted {kind} {relative}: not a regular file or folder (not read)")
     problems += _config_problems(manifest)
-    if zod_root is not None:
-        problems += compare_files(Path(zod_root), manifest.inputs, "input")
+    if root is not None:
+        problems += compare_files(Path(root), manifest.inputs, "input")
     return problems
 
 

@@ -76,7 +76,7 @@ def _rows(task: ShardTask) -> Iterator[pa.Table]:
     """The shard's rows, one table per source batch: zero-copy slices of the memory-mapped batch file.
 
     Cast to the task's schema: where ``datasets`` is imported, ``lidar_points`` reads back as its
-    ``Array2D`` extension type, the schema holds its storage type (:func:`.zod_sam.rows_schema`).
+    ``Array2D`` extension type, the schema holds its storage type (:func:`.schema.storage_schema`).
     """
     for file, frame_ids in task.sources:
         with pa.memory_map(file, "r") as source:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from pydantic import Field, field_validator
 
-from ..config import BACKENDS, MODEL_BACKENDS, StrictModel, _check_object_class
+from ..config import BACKENDS, MODEL_BACKENDS, StrictModel, check_object_class
 from ..prompts import DROP_REASONS
 from ..taxonomy import OBJECT_CLASSES
 
@@ -46,7 +46,7 @@ class MaskWeights(StrictModel):
     @classmethod
     def _classes(cls, value: dict[str, float]) -> dict[str, float]:
         for name in value:
-            _check_object_class(name)
+            check_object_class(name)
         return {name: value.get(name, 0.0) for name in OBJECT_CLASSES}
 
 
@@ -96,7 +96,7 @@ class FrameQualityConfig(StrictModel):
         if not value:
             raise ValueError("name at least one critical class")
         for name in value:
-            _check_object_class(name)
+            check_object_class(name)
         return value
 
     @field_validator("missed_weight")
