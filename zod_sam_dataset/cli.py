@@ -16,14 +16,13 @@ from pathlib import Path
 from .argtypes import non_negative_int, positive_int
 from .config import BACKENDS, MODEL_BACKENDS, MODEL_SIZES, IseautoBuildConfig, ZodBuildConfig, parse_config, read_config_file
 from .errors import ZodSamError
+from .geometry_names import GEOMETRIES
 from .log import configure_logging
 from .splits import read_frame_list
 from .training import commands as training_commands
 from .triage import commands as triage_commands
 from .version import package_version
 
-#: The output geometries (equal to ``pipeline.GEOMETRIES``; kept here so ``--help`` need not import torch).
-GEOMETRIES: tuple[str, ...] = ("frames-768", "frames-384")
 
 SHOWN_SKIPS = 10
 EXIT_USAGE = 2

@@ -24,6 +24,7 @@ import numpy as np
 from .config import ZodBuildConfig
 from .fusion import fuse_masks, output_sizes, to_output_geometry
 from .geometry import resize_image, resize_label, working_scale
+from .geometry_names import GEOMETRIES, SHORT_SIDE, geometry_kind
 from .labels import camera_labels
 from .lidar import lidar_products
 from .predictors import MaskPredictor
@@ -32,8 +33,6 @@ from .prompts import UnpromptedBoxes, prompt_candidates, select_prompts, unpromp
 from .sources.frame import FrameError, RawFrame
 from .taxonomy import condition_of
 from .triage.signals import MaskRegions, depth_signals, geometry_signals, mask_regions, prompt_records
-
-GEOMETRIES: tuple[str, ...] = ("frames-768", "frames-384")
 
 logger = logging.getLogger(__name__)
 
@@ -154,13 +153,12 @@ def render_examples(
     None when the frame has no LiDAR; ``prompts`` a list of {"box", "label", "score", "stability", "box_fit",
     "fill", "visible", "depth_spread", "depth_points"}; ``unprompted`` a list of {"box", "label", "reason"}
     (docs/format.md, "Columns").
-    Raises ValueError for an unknown geometry, FrameError for LiDAR the config rejects.
+    A geometry is named by its size or by its default name (:func:`.geometry_names.geometry_kind`).
+    Raises GeometryError (a ValueError) for an unknown geometry, FrameError for LiDAR the config rejects.
     """
-    unknown = [g for g in geometries if g not in GEOMETRIES]
-    if unknown:
-        raise ValueError(f"unknown geometry {unknown[0]!r}; known: {', '.join(GEOMETRIES)}")
+    kinds = {g: geometry_kind(g, config.geometry) for g in geometries}
     full = _render_768(frame, annotation, config)
-    return {g: full if g == "frames-768" else _squash(full, frame, config) for g in geometries}
+    return {g: full if kinds[g] == SHORT_SIDE else _squash(full, frame, config) for g in geometries}
 
 
 def process_frame(frame: RawFrame, config: ZodBuildConfig, predictor: MaskPredictor, geometry: str) -> dict[str, Any]:

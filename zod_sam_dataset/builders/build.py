@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ..config import ZodBuildConfig
-from ..pipeline import GEOMETRIES
+from ..geometry_names import GEOMETRIES
 from .folder import assemble
 from .lock import folder_lock
 from .output import claim_output, discard_build, publish

@@ -16,6 +16,7 @@ import datasets
 import yaml
 
 from ..citation import CITATION, PAPER_URL
+from ..geometry_names import SHORT_SIDE, SQUARE, geometry_kind
 from ..splits import SPLITS
 from ..stats import format_table
 from ..taxonomy import LABEL_COLOURS, LABEL_NAMES
@@ -67,7 +68,7 @@ def front_matter(plan: BuildPlan, facts: CardFacts) -> str:
     configs, infos = [], []
     for geometry in plan.geometries:
         entry = {"config_name": geometry, "version": facts.version.package}  # datasets: builder.info.version
-        if geometry == "frames-768" or len(plan.geometries) == 1:
+        if geometry_kind(geometry, plan.build_config.geometry) == SHORT_SIDE or len(plan.geometries) == 1:
             entry["default"] = True
         entry["data_files"] = [{"split": s, "path": f"data/{geometry}/{s}-*.parquet"} for s in SPLITS if facts.counts[s]]
         configs.append(entry)
@@ -182,9 +183,8 @@ def render_card(plan: BuildPlan, facts: CardFacts) -> str:
     template = string.Template((resources.files("zod_sam_dataset.cards") / "dataset_card.md").read_text(encoding="utf-8"))
     config = plan.build_config
     geometry_rows = {
-        "frames-768": f"| `frames-768` | short side {config.geometry.output_short_side}, aspect kept (the released geometry) |",
-        "frames-384": f"| `frames-384` | {config.geometry.square_size}x{config.geometry.square_size} squashed "
-        "(what training and the paper's statistics use) |",
+        SHORT_SIDE: f"short side {config.geometry.output_short_side}, aspect kept (the released geometry)",
+        SQUARE: f"{config.geometry.square_size}x{config.geometry.square_size} squashed (what training and the paper's statistics use)",
     }
     split_rows = ["| split | frames |", "|---|---:|"] + [f"| {s} | {facts.counts[s]:,} |" for s in SPLITS]
     source_note = (
@@ -216,7 +216,7 @@ def render_card(plan: BuildPlan, facts: CardFacts) -> str:
         dataset_version=facts.version.label,
         tag=facts.version.tag,
         fingerprint=facts.version.fingerprint,
-        geometry_table="\n".join(geometry_rows[g] for g in plan.geometries),
+        geometry_table="\n".join(f"| `{g}` | {geometry_rows[geometry_kind(g, config.geometry)]} |" for g in plan.geometries),
         split_table="\n".join(split_rows),
         split_note=split_note,
         label_ids=", ".join(f"{i} {name}" for i, name in enumerate(LABEL_NAMES)),

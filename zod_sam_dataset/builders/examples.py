@@ -19,7 +19,8 @@ import numpy as np
 import pyarrow as pa
 
 from ..config import ZodBuildConfig
-from ..pipeline import GEOMETRIES, FrameAnnotation, annotate_frame, render_examples
+from ..geometry_names import GEOMETRIES
+from ..pipeline import FrameAnnotation, annotate_frame, render_examples
 from ..predictors import FrameBatchingPredictor, MaskPredictor
 from ..sources.frame import FrameError, RawFrame
 from ..taxonomy import CONDITIONS
@@ -99,7 +100,7 @@ def generate_frames(
         config: the build config.
         predictor: the mask predictor (prompts and masks are computed once per frame, every geometry
             is rendered from them).
-        geometries: which of ``frames-768`` / ``frames-384`` to render.
+        geometries: which geometries to render (:func:`..geometry_names.geometry_kind`).
 
     A bad frame yields an outcome with ``error`` set instead of raising, so a build goes on.
     """

@@ -32,6 +32,7 @@ import yaml
 from ..atomic import write_atomic
 from ..config import IseautoBuildConfig
 from ..geometry import output_size, resize_image, resize_label
+from ..geometry_names import GEOMETRIES, SHORT_SIDE, geometry_kind
 from ..hashing import sha256_file
 from ..lidar import ProjectedPoints, rasterise
 from ..predictors import MaskPredictor, make_predictor
@@ -51,7 +52,6 @@ from .recipe import Assembled, DatasetRecipe, FramePlan, Sections
 from .run import run_build
 from .work import DEFAULT_BATCH_FRAMES, BuildError, BuildPlan, BuildWorkers, commit_batch, figure_name, relative_path
 
-GEOMETRIES: tuple[str, ...] = ("frames-768", "frames-384")
 #: Overlay colours (RGB) of the Iseauto ids 0 background, 1 vehicle, 2 human.
 ISEAUTO_COLOURS = np.array([(0, 0, 0), (255, 0, 0), (0, 255, 0)], dtype=np.uint8)
 _LABEL_PNG = PNG_PARAMS["sam_label"]
@@ -70,12 +70,12 @@ def _label_cell(label: np.ndarray) -> dict[str, Any]:
 
 
 def geometry_size(image_size: tuple[int, int], geometry: str, config: IseautoBuildConfig) -> tuple[int, int]:
-    """(W, H) of ``geometry``: ``frames-768`` short side ``output_short_side``, ``frames-384`` a ``square_size`` square."""
-    if geometry == "frames-768":
+    """(W, H) of ``geometry`` (:func:`..geometry_names.geometry_kind`): the short-side one (``frames-768``)
+    short side ``output_short_side``, the square one (``frames-384``) a ``square_size`` square; GeometryError
+    (a ValueError) for another name."""
+    if geometry_kind(geometry, config.geometry) == SHORT_SIDE:
         return output_size(*image_size, config.geometry.output_short_side)
-    if geometry == "frames-384":
-        return (config.geometry.square_size, config.geometry.square_size)
-    raise ValueError(f"unknown geometry {geometry!r}; known: {', '.join(GEOMETRIES)}")
+    return (config.geometry.square_size, config.geometry.square_size)
 
 
 def render_examples(frame: IseautoFrame, refinement: Refinement, config: IseautoBuildConfig, geometries: Sequence[str]) -> dict[str, dict]:

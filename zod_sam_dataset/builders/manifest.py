@@ -23,6 +23,7 @@ from ..atomic import write_atomic
 from ..config import BUILD_CONFIGS, ConfigError, identity_dict, parse_config, unique_keys
 from ..errors import ZodSamError
 from ..filetree import entry_kind, walk
+from ..geometry_names import GEOMETRY_NAME
 from ..hashing import sha256_file
 from ..version import installed_version
 
@@ -139,7 +140,7 @@ class ManifestModel(BaseModel):
     fingerprint: Sha256
     identity: Sha256 | None = None  # since 0.3.0
     config: dict
-    geometries: list[Literal["frames-768", "frames-384"]] = Field(min_length=1)
+    geometries: list[Annotated[str, Field(pattern=GEOMETRY_NAME.pattern)]] = Field(min_length=1)
     split_mode: Literal["curated", "stratified", "published", "sequence-disjoint"]
     synthetic: bool
     frames: FrameCounts

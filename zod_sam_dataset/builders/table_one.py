@@ -11,14 +11,15 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
+from ..geometry_names import SQUARE, geometry_of_kind
 from ..stats import table_one
 from ..taxonomy import CONDITIONS
 from .work import BuildPlan
 
 
 def stats_geometry(plan: BuildPlan) -> str:
-    """The config Table I is measured on: ``frames-384`` when built, else the first one."""
-    return "frames-384" if "frames-384" in plan.geometries else plan.geometries[0]
+    """The config Table I is measured on: the square one (``frames-384``) when built, else the first one."""
+    return geometry_of_kind(plan.geometries, SQUARE, plan.build_config.geometry) or plan.geometries[0]
 
 
 def table_one_of_records(built: Mapping[str, dict], geometry: str) -> dict[str, dict]:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from ..atomic import write_atomic
 from ..config import ZodBuildConfig
+from ..geometry_names import SHORT_SIDE, geometry_of_kind
 from ..hashing import sha256_file
 from ..sources.synthetic.marker import synthetic_inputs
 from ..splits import assign_splits, check_frame_ids, curated_frame_ids
@@ -111,7 +112,7 @@ def write_quality_figure(out: Path, plan: BuildPlan) -> dict:
     from ..triage.summary import quality_plot, quality_table
     from .figures import encode_png
 
-    geometry = "frames-768" if "frames-768" in plan.geometries else plan.geometries[0]
+    geometry = geometry_of_kind(plan.geometries, SHORT_SIDE, plan.build_config.geometry) or plan.geometries[0]
     quality = quality_table(out, geometry, backend=plan.build_config.predictor.backend)
     write_atomic(out / QUALITY_FIGURE, encode_png(quality_plot(quality)))
     return quality

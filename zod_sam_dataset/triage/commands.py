@@ -12,8 +12,8 @@ import json
 
 from ..argtypes import positive_int
 from ..config import BACKENDS
+from ..geometry_names import GEOMETRIES
 
-GEOMETRIES = ("frames-768", "frames-384")
 SPLITS = ("train", "validation", "test")
 
 

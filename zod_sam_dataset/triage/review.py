@@ -22,6 +22,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from ..errors import ZodSamError
+from ..geometry_names import GEOMETRIES
 from ..splits import SPLITS
 from ..taxonomy import CONDITIONS, LABEL_NAMES
 from ..prompts import DROP_REASONS
@@ -35,7 +36,6 @@ _FRAME_ID = re.compile(r"[0-9]{6}")
 UNPROMPTED = "unprompted"
 #: Version of review.json's layout (docs/format.md, "Triage").
 SCHEMA_VERSION = 1
-GEOMETRIES = ("frames-768", "frames-384")
 
 
 class TriageError(ZodSamError, ValueError):
