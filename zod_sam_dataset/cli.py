@@ -247,33 +247,16 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_stats(args: argparse.Namespace) -> int:
-    from .builders.table_one import measure_table_one
     from .atomic import write_atomic
     from .builders.manifest import dump_json
-    from .stats import format_table, quality_report
-
-    quality = None
-    if _dataset_of(Path(args.out)) == "iseauto-sam":
-        from .builders.iseauto_sam import LABEL_COLUMNS, format_label_shares, measure_label_shares
-
-        table, label = measure_label_shares(Path(args.out), args.geometry), "/".join(LABEL_COLUMNS)
-        print(format_label_shares(table))
-    else:
-        table, label = measure_table_one(Path(args.out), args.geometry), "camera_label"
-        print(format_table(table))
-        quality, text = quality_report(Path(args.out), args.geometry)
-        print(text)
-    target = Path(args.json) if args.json else Path(args.out) / f"table_one.{args.geometry}.json"
-    write_atomic(target, dump_json({"config": args.geometry, "label": label, "rows": table, **({"quality": quality} if quality else {})}))
-    print(f"wrote {target}")
-    return 0
-
-
-def _dataset_of(out: Path) -> str:
-    """The dataset of the folder ``out`` (``zod-sam``, ``iseauto-sam``): :func:`.builders.recipes.dataset_of`."""
     from .builders.recipes import dataset_of
 
-    return dataset_of(out).name
+    stats = dataset_of(Path(args.out)).stats(Path(args.out), args.geometry)  # the recipe of the manifest's dataset
+    print(stats.text)
+    target = Path(args.json) if args.json else Path(args.out) / f"table_one.{args.geometry}.json"
+    write_atomic(target, dump_json({"config": args.geometry, "label": stats.label, "rows": stats.rows, **stats.extra}))
+    print(f"wrote {target}")
+    return 0
 
 
 def cmd_push(args: argparse.Namespace) -> int:

@@ -48,7 +48,7 @@ from .cache import cached_tree
 from .examples import PNG_PARAMS, png_bytes, read_in_groups
 from .figures import encode_png
 from .iseauto_schema import DESCRIPTION, LABEL_COLUMNS, iseauto_sam_features, label_info, rows_schema
-from .recipe import Assembled, DatasetRecipe, FramePlan, Sections
+from .recipe import Assembled, DatasetRecipe, FramePlan, Sections, Stats
 from .run import run_build
 from .work import DEFAULT_BATCH_FRAMES, BuildError, BuildPlan, BuildWorkers, commit_batch, figure_name, relative_path
 
@@ -489,6 +489,12 @@ def format_label_shares(table: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+def stats(out: Path, geometry: str) -> Stats:
+    """The label shares of ``manual_label`` and ``refined_label`` (:func:`measure_label_shares`)."""
+    table = measure_label_shares(out, geometry)
+    return Stats(table, "/".join(LABEL_COLUMNS), format_label_shares(table))
+
+
 ISEAUTO_SAM = DatasetRecipe(
     name="iseauto-sam",
     title="Iseauto-SAM",
@@ -503,7 +509,5 @@ ISEAUTO_SAM = DatasetRecipe(
     split_frames=plan_splits,
     sections=sections,
     embedded_root=embedded_iseauto_root,
-    measure_stats=measure_label_shares,
-    format_stats=format_label_shares,
-    stats_label="/".join(LABEL_COLUMNS),
+    stats=stats,
 )

@@ -77,6 +77,23 @@ class Sections:
 
 
 @dataclass(frozen=True)
+class Stats:
+    """What ``zod-sam stats`` measured in a folder (:attr:`DatasetRecipe.stats`).
+
+    Attributes:
+        rows: the table, group -> row (Table I, the label shares ...).
+        label: the label column(s) it counts.
+        text: the table (and notes) as Markdown, printed.
+        extra: further keys of the JSON written (``quality``).
+    """
+
+    rows: dict[str, dict]
+    label: str
+    text: str
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class DatasetRecipe:
     """One dataset's parts of a build (see the module docstring).
 
@@ -96,9 +113,7 @@ class DatasetRecipe:
         sections: (folder, plan, :class:`Assembled`) -> :class:`Sections`: writes the dataset's extra
             files and returns its report keys and card.
         embedded_root: () -> the embedded synthetic default tree (written once into the cache).
-        measure_stats: (folder, geometry) -> the ``zod-sam stats`` table measured from the shards.
-        format_stats: that table -> Markdown.
-        stats_label: what the stats table counts (the label column(s)).
+        stats: (folder, geometry) -> :class:`Stats`: ``zod-sam stats``, measured from the shards.
     """
 
     name: str
@@ -114,6 +129,4 @@ class DatasetRecipe:
     split_frames: Callable[[BuildPlan, dict[str, dict]], dict[str, str]]
     sections: Callable[[Path, BuildPlan, Assembled], Sections]
     embedded_root: Callable[[], Path]
-    measure_stats: Callable[[Path, str], dict]
-    format_stats: Callable[[dict], str]
-    stats_label: str
+    stats: Callable[[Path, str], Stats]

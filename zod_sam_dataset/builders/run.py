@@ -224,13 +224,15 @@ def run_build(
             importing this module); None starts ``num_proc`` workers here.
 
     Raises:
-        BuildError: bad or locked output folder, incompatible plan, frames not in the tree, bad shard
-            spec.
+        BuildError: a config of another dataset, bad or locked output folder, incompatible plan,
+            frames not in the tree, bad shard spec.
         DeviceError: a ``predictor.device`` the machine lacks.
         the recipe's source errors (SourceError, IseautoSourceError), FrameListError for a malformed
         frame id, CheckpointNotFoundError, CheckpointError: a missing SAM checkpoint or one of another sha256.
     """
     out, root = Path(out), Path(root)
+    if not isinstance(config, recipe.config_class):
+        raise BuildError(f"{type(config).__name__} is not a {recipe.title} build config ({recipe.config_class.__name__}); nothing was built")
     weights, worker_runtime, runtime_record = prepare_run(config, num_proc, shard)
     started_here = BuildWorkers(num_proc, uses_torch=config.predictor.backend in MODEL_BACKENDS) if workers is None else None
     with started_here or nullcontext(workers) as workers:  # workers come up while we plan

@@ -15,10 +15,10 @@ from ..geometry_names import SHORT_SIDE, geometry_of_kind
 from ..hashing import sha256_file
 from ..sources.synthetic.marker import synthetic_inputs
 from ..splits import assign_splits, check_frame_ids, curated_frame_ids
-from ..stats import format_table
+from ..stats import format_table, quality_report
 from .cache import cached_tree
 from .card import CardFacts, render_card
-from .recipe import Assembled, DatasetRecipe, FramePlan, Sections
+from .recipe import Assembled, DatasetRecipe, FramePlan, Sections, Stats
 from .table_one import measure_table_one, stats_geometry, table_one_of_records
 from .work import BuildError, BuildPlan, BuildWorkers
 from .zod_schema import LABEL_COLUMNS, label_info, rows_schema, zod_sam_features
@@ -131,6 +131,13 @@ def sections(out: Path, plan: BuildPlan, assembled: Assembled) -> Sections:
     return Sections(report, (QUALITY_FIGURE,), render_card(plan, facts))
 
 
+def stats(out: Path, geometry: str) -> Stats:
+    """Table I of ``camera_label`` measured from the shards of ``geometry``, and the frame-quality summary."""
+    table = measure_table_one(out, geometry)
+    quality, text = quality_report(out, geometry)
+    return Stats(table, "camera_label", f"{format_table(table)}\n{text}", {"quality": quality} if quality else {})
+
+
 ZOD_SAM = DatasetRecipe(
     name="zod-sam",
     title="ZOD-SAM",
@@ -145,7 +152,5 @@ ZOD_SAM = DatasetRecipe(
     split_frames=split_frames,
     sections=sections,
     embedded_root=embedded_zod_root,
-    measure_stats=measure_table_one,
-    format_stats=format_table,
-    stats_label="camera_label",
+    stats=stats,
 )
