@@ -16,10 +16,25 @@ from helpers import batch_records, cli, dataset_files
 from zod_sam_dataset.cli import main, make_parser
 
 
-def test_cli_geometries_are_the_pipeline_geometries():
-    from zod_sam_dataset import cli, pipeline
+def test_building_the_parser_and_its_help_imports_no_torch():
+    code = (
+        "import contextlib, io, sys; from zod_sam_dataset.cli import make_parser; parser = make_parser()\n"
+        "for argv in ([], ['build', 'zod'], ['eval'], ['train'], ['bench'], ['triage'], ['weights', 'add']):\n"
+        "    with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
+        "        parser.parse_args([*argv, '--help'])\n"
+        "print('torch' in sys.modules)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.stdout.strip() == "False", done.stderr
 
-    assert cli.GEOMETRIES == pipeline.GEOMETRIES
+
+@pytest.mark.parametrize("argv", [["build", "zod", "OUT"], ["stats", "OUT"], ["eval", "--dataset", "D", "--model", "M", "--output", "R"]])
+def test_the_geometry_choices_are_the_pipeline_geometries(argv, capsys):
+    from zod_sam_dataset.pipeline import GEOMETRIES
+
+    with pytest.raises(SystemExit):
+        make_parser().parse_args([*argv, "--geometry", "frames-1024"])
+    assert f"choose from {', '.join(map(repr, GEOMETRIES))}" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

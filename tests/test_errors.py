@@ -7,7 +7,8 @@ import logging
 import pytest
 
 from zod_sam_dataset import cli
-from zod_sam_dataset.errors import ZodSamError
+from zod_sam_dataset.builders import commands as builders_commands
+from zod_sam_dataset.errors import UsageError, ZodSamError
 
 
 def _user_error_classes() -> list[type[BaseException]]:
@@ -20,7 +21,7 @@ def _user_error_classes() -> list[type[BaseException]]:
     from zod_sam_dataset.sources.zod import SourceError
     from zod_sam_dataset.splits import FrameListError
 
-    return [BuildError, ManifestError, ConfigError, WeightsError, CheckpointError, CheckpointNotFoundError, FrameError, SourceError, FrameListError, cli.UsageError]
+    return [BuildError, ManifestError, ConfigError, WeightsError, CheckpointError, CheckpointNotFoundError, FrameError, SourceError, FrameListError, UsageError]
 
 
 @pytest.mark.parametrize("error_class", _user_error_classes(), ids=lambda c: c.__name__)
@@ -38,7 +39,7 @@ def test_builtin_bases_are_kept_for_callers_that_catch_them():
 
 def _run_with_handler(monkeypatch, handler, argv=("verify", "somewhere")) -> int:
     """``main(argv)`` with ``verify``'s implementation replaced by ``handler``."""
-    monkeypatch.setattr(cli, "cmd_verify", handler)
+    monkeypatch.setattr(builders_commands, "cmd_verify", handler)
     return cli.main(list(argv))
 
 

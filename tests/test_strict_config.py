@@ -17,6 +17,7 @@ from pydantic import BaseModel, ValidationError
 from helpers import SMALL_BUILD_CONFIG
 from zod_sam_dataset import cli
 from zod_sam_dataset.builders.build import build_zod, prepare_run
+from zod_sam_dataset.builders.commands import build_config
 from zod_sam_dataset.config import (
     COST_WARNING_FACTOR,
     BoxPredictorConfig,
@@ -34,6 +35,7 @@ from zod_sam_dataset.config import (
     parse_config,
     predictor_cost_factor,
 )
+from zod_sam_dataset.errors import UsageError
 from zod_sam_dataset.sources.frame import FrameError
 from zod_sam_dataset.sources.synthetic.world import _WEATHER_BY_CONDITION
 from zod_sam_dataset.sources.zod import ZOD_TIMES_OF_DAY, ZOD_WEATHERS, ZodSource
@@ -255,7 +257,7 @@ def test_train_recipes_and_iseauto_configs_are_strict_on_the_command_line(argv, 
 
 
 def _config_of(argv: list[str], cls=ZodBuildConfig, default_backend="sam"):
-    return cli._build_config(cli.make_parser().parse_args(argv), default_backend, cls)
+    return build_config(cli.make_parser().parse_args(argv), default_backend, cls)
 
 
 @pytest.mark.parametrize("kind, cls", [("zod", ZodBuildConfig), ("iseauto", IseautoBuildConfig)])
@@ -280,7 +282,7 @@ def test_flags_override_the_file_and_errors_name_file_flags_and_field(tmp_path):
     assert str(info.value) == (f"invalid config {path} with --predictor box --zod-version mini: "
                                "predictor.box.sam_checkpoint: Extra inputs are not permitted")
     path.write_text("predictor: {backend: grabcut}\n")
-    with pytest.raises(cli.UsageError, match=r"--sam-model applies to --predictor sam, hq_sam, sam2 only \(the predictor is grabcut\)"):
+    with pytest.raises(UsageError, match=r"--sam-model applies to --predictor sam, hq_sam, sam2 only \(the predictor is grabcut\)"):
         _config_of(["build", "zod", "out", "--sam-model", "vit_b", "--config", str(path)])
     path.write_text("predictor: 5\nsource: [mini]\n")  # sections that are not mappings stay refused
     with pytest.raises(ConfigError, match=r"source: Input should be an object; predictor: backend must be one of 'sam', 'hq_sam', 'sam2', 'grabcut', 'box'$"):

@@ -55,9 +55,10 @@ def test_build_version_is_renamed_to_zod_version(capsys):
 
 def test_zod_version_reaches_the_source_config(monkeypatch):
     from zod_sam_dataset import cli
+    from zod_sam_dataset.builders.commands import build_config
 
     args = cli.make_parser().parse_args(["build", "zod", "out", "--zod-version", "mini", "--predictor", "box"])
-    assert cli._build_config(args, default_backend="box").source.version == "mini"
+    assert build_config(args, default_backend="box").source.version == "mini"
 
 
 def test_a_build_carries_its_version_in_card_manifest_and_builder_info(built_zod_sam):

@@ -18,3 +18,8 @@ class ZodSamError(Exception):
     Subclasses keep a second, builtin base where callers catch that (``ConfigError`` is a ``ValueError``,
     ``CheckpointNotFoundError`` a ``FileNotFoundError``, ...), so catching the builtin still works.
     """
+
+
+class UsageError(ZodSamError):
+    """Bad command-line input (a combination of flags, a path that is not a folder); the CLI reports it
+    as one line with exit code 2."""

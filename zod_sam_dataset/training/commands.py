@@ -19,6 +19,17 @@ _FIELD_FLAGS = {
 }
 
 
+def add_commands(commands: argparse._SubParsersAction) -> None:
+    """Add ``train``, ``bundle`` and ``weights`` to the ``zod-sam`` subcommands ``commands``."""
+    train = commands.add_parser("train", help="train a model-zoo architecture on a built dataset folder (torchrun: DDP)")
+    add_train_options(train)
+    train.set_defaults(handler=cmd_train)
+    bundle = commands.add_parser("bundle", help="pack vehicle, sign and human specialist checkpoints into an ensemble bundle")
+    _add_bundle_options(bundle)
+    bundle.set_defaults(handler=cmd_bundle)
+    _add_weights_options(commands.add_parser("weights", help="the user weights registry"))
+
+
 def add_train_options(parser: argparse.ArgumentParser) -> None:
     """The options of ``zod-sam train`` (flags override the fields of ``--recipe``)."""
     parser.add_argument("--model", help="architecture: clft_base, clft_hybrid (default), clft_large, clft_tiny, deeplabv3plus")
@@ -83,7 +94,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_bundle_options(parser: argparse.ArgumentParser) -> None:
+def _add_bundle_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("vehicle", help="zod-vehicle specialist checkpoint (.safetensors with its .json)")
     parser.add_argument("sign", help="zod-sign specialist checkpoint")
     parser.add_argument("human", help="zod-human specialist checkpoint")
@@ -98,7 +109,7 @@ def cmd_bundle(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_weights_options(parser: argparse.ArgumentParser) -> None:
+def _add_weights_options(parser: argparse.ArgumentParser) -> None:
     actions = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
     add = actions.add_parser("add", help="register a trained checkpoint so that torch.hub.load(..., weights=NAME) loads it")
     add.add_argument("checkpoint", help="checkpoint .safetensors written by zod-sam train (its .json beside it)")

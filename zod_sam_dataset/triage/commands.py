@@ -10,30 +10,22 @@ from __future__ import annotations
 import argparse
 import json
 
-from ..argtypes import positive_int
+from ..argtypes import image_size, positive_int, unit_interval
 from ..config import BACKENDS
+from ..errors import UsageError
+from ..pipeline import GEOMETRIES
 
-GEOMETRIES = ("frames-768", "frames-384")
 SPLITS = ("train", "validation", "test")
 
 
-def _unit(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
-    return value
+def add_commands(commands: argparse._SubParsersAction) -> None:
+    """Add ``triage`` to the ``zod-sam`` subcommands ``commands``."""
+    triage = commands.add_parser("triage", help="score every mask and frame of a ZOD-SAM build for review (or --calibrate the weights)")
+    _add_triage_options(triage)
+    triage.set_defaults(handler=cmd_triage)
 
 
-def _size(text: str) -> tuple[int, int]:
-    from ..cli import _size as size  # cli imports this module: look its parser up when used
-
-    return size(text)
-
-
-def add_triage_options(parser: argparse.ArgumentParser) -> None:
+def _add_triage_options(parser: argparse.ArgumentParser) -> None:
     """The options of ``zod-sam triage``."""
     parser.add_argument("out", nargs="?", help="built ZOD-SAM dataset folder (zod-sam build zod OUT); not with --calibrate")
     parser.add_argument("--output", required=True, help="review folder to write (review.json, accept.txt, reject.txt, index.html); "
@@ -42,11 +34,11 @@ def add_triage_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", action="append", choices=SPLITS, help="only this split (repeatable; default all)")
     parser.add_argument("--config", help="YAML/JSON TriageConfig file (weights, frame pooling, thresholds); default: the built-in one")
     decision = parser.add_mutually_exclusive_group()
-    decision.add_argument("--threshold", type=_unit, help="accept frames with quality >= this (default: the config's, 0.5)")
+    decision.add_argument("--threshold", type=unit_interval, help="accept frames with quality >= this (default: the config's, 0.5)")
     decision.add_argument("--keep", type=positive_int, help="accept the N best frames instead")
     parser.add_argument("--recompute-signals", action="store_true",
                         help="triage a dataset built before the signals with those recomputable from its rows (approximate)")
-    parser.add_argument("--camera-size", type=_size, default=None, help="WxH of the original camera image the boxes are in (default 3848x2168, ZOD)")
+    parser.add_argument("--camera-size", type=image_size, default=None, help="WxH of the original camera image the boxes are in (default 3848x2168, ZOD)")
     parser.add_argument("--calibrate", metavar="TRUTH_TREE", help="refit the weights on this ZOD tree with exact truth (truth/) and write them to --output")
     parser.add_argument("--build-config", help="with --calibrate: the YAML/JSON ZodBuildConfig whose predictor is calibrated (default: the "
                         "embedded default's, GrabCut)")
@@ -62,8 +54,6 @@ def _triage_config(args: argparse.Namespace):
 
 
 def cmd_triage(args: argparse.Namespace) -> int:
-    from ..cli import UsageError
-
     if args.calibrate:
         if args.out:
             raise UsageError("--calibrate TRUTH_TREE takes no dataset folder: give one or the other")
@@ -96,7 +86,6 @@ def cmd_triage(args: argparse.Namespace) -> int:
 def _calibrate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ..cli import UsageError
     from ..config import ZodBuildConfig, load_config, parse_config
 
     tree = Path(args.calibrate)
