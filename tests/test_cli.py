@@ -47,6 +47,22 @@ def test_every_command_has_help(argv, capsys):
     assert "usage: zod-sam" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("argv", [["eval", "--dataset", "D", "--model", "M", "--output", "R"], ["train", "--dataset", "D"], ["stats", "OUT"]])
+def test_config_meaning_geometry_is_a_deprecated_alias_of_geometry(argv, capsys):
+    assert make_parser().parse_args(argv).geometry == ("frames-384" if argv[0] != "train" else None)
+    assert make_parser().parse_args([*argv, "--geometry", "frames-768"]).geometry == "frames-768"
+    assert capsys.readouterr().err == ""
+    assert make_parser().parse_args([*argv, "--config", "frames-768"]).geometry == "frames-768"
+    assert capsys.readouterr().err == f"zod-sam: warning: zod-sam {argv[0]} --config is deprecated, use --geometry\n"
+
+
+def test_train_geometry_reaches_the_train_config():
+    from zod_sam_dataset.training.commands import train_config_from_args
+
+    assert train_config_from_args(make_parser().parse_args(["train", "--dataset", "D"])).geometry == "frames-384"
+    assert train_config_from_args(make_parser().parse_args(["train", "--dataset", "D", "--geometry", "frames-768"])).geometry == "frames-768"
+
+
 @pytest.mark.parametrize(
     "argv, fragment",
     [
@@ -161,7 +177,7 @@ def test_verify_and_stats_commands(built_zod_sam, tmp_path, capsys):
     assert "| condition | frames |" in printed and "| all |" in printed
     assert json.loads(target.read_text())["rows"] == report["table_one"]["rows"]
     assert main(["stats", str(out), "--geometry", "frames-768"]) == 0  # default target: OUT/table_one.<geometry>.json
-    assert json.loads((out / "table_one.frames-768.json").read_text())["config"] == "frames-768"
+    assert json.loads((out / "table_one.frames-768.json").read_text())["geometry"] == "frames-768"
     assert main(["stats", str(out), "--config", "frames-384", "--json", str(target)]) == 0  # the old spelling still works
     assert "zod-sam stats --config is deprecated, use --geometry" in capsys.readouterr().err
     (out / "table_one.frames-768.json").unlink()  # not an output of the build

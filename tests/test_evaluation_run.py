@@ -45,7 +45,7 @@ def _hf_cache(monkeypatch, cache):
 
 
 def _evaluate(out, cache, **options):
-    return evaluate_split(out, config="frames-384", split=SPLIT, cache_dir=cache, **options)
+    return evaluate_split(out, geometry="frames-384", split=SPLIT, cache_dir=cache, **options)
 
 
 @pytest.mark.parametrize("protocol", ["clft", "standard"])
@@ -91,6 +91,23 @@ def test_cli_eval_writes_the_record_and_prints_table_three(built_zod_sam, truth_
     printed = capsys.readouterr().out
     assert format_table(record) in printed
     assert "| condition | vehicle | sign | human | mIoU |" in printed
+
+
+def test_the_old_config_spellings_still_work_with_a_deprecation_warning(built_zod_sam, truth_predictions, cache, tmp_path, capsys):
+    out, _ = built_zod_sam
+    current = _evaluate(out, cache, predictions=truth_predictions[0])
+    with pytest.warns(DeprecationWarning, match=r"evaluate_split\(config=\.\.\.\) is deprecated, use geometry=\.\.\."):
+        old = evaluate_split(out, config="frames-384", split=SPLIT, cache_dir=cache, predictions=truth_predictions[0])
+    assert old.dataset == current.dataset and old.groups == current.groups
+    with pytest.raises(TypeError, match="got both config= and geometry="):
+        evaluate_split(out, config="frames-384", geometry="frames-384", predictions=truth_predictions[0])
+    with pytest.warns(DeprecationWarning, match=r"open_eval_split\(config=\.\.\.\)"):
+        assert open_eval_split(out, config="frames-384", split=SPLIT, cache_dir=cache).geometry == "frames-384"
+    record_path = tmp_path / "record.json"
+    argv = ["eval", "--dataset", str(out), "--split", SPLIT, "--config", "frames-384", "--predictions", str(truth_predictions[0])]
+    assert main([*argv, "--output", str(record_path)]) == 0
+    assert capsys.readouterr().err == "zod-sam: warning: zod-sam eval --config is deprecated, use --geometry\n"
+    assert json.loads(record_path.read_text())["dataset"]["geometry"] == "frames-384"
 
 
 def _copy(folder, tmp_path):
@@ -166,7 +183,7 @@ def test_a_damaged_or_missing_target_names_the_frame(tmp_path):
         dataset = datasets.Dataset.from_dict(
             {"frame_id": ["000001", "000002"], "camera_label": [{"bytes": good, "path": None}, cell]}, features=features
         )
-        data = EvalSplit(path=tmp_path, config="frames-384", split="test", target="camera_label", dataset=dataset,
+        data = EvalSplit(path=tmp_path, geometry="frames-384", split="test", target="camera_label", dataset=dataset,
                          frame_ids=["000001", "000002"], conditions=["snow", "snow"], size=(4, 4), manifest_sha256=None)
         for frame_id in data.frame_ids:
             cv2.imwrite(str(tmp_path / f"{frame_id}.png"), np.zeros((4, 4), np.uint8))

@@ -20,7 +20,8 @@ from zod_sam_dataset.records import (
 CONDITIONS = ["day_fair", "night_rain", "day_fair", "snow"]
 
 
-def _record(seed: int, name: str, *, accuracy: float = 0.7, protocol: str = "clft", split: str = "test", manifest: str = "a" * 64):
+def _record(seed: int, name: str, *, accuracy: float = 0.7, protocol: str = "clft", split: str = "test", manifest: str = "a" * 64,
+            geometry: str = "frames-384"):
     rng = np.random.default_rng(seed)
     labels = torch.from_numpy(rng.integers(0, 6, size=(4, 16, 16)).astype(np.uint8))
     truth = torch.tensor([0, 0, 1, 2, 3, 3], dtype=torch.long)[labels.long()]
@@ -32,7 +33,7 @@ def _record(seed: int, name: str, *, accuracy: float = 0.7, protocol: str = "clf
     return EvaluationRecord(
         protocol=protocol, classes=list(evaluator.class_names), preset="zod-baseline",
         source=Source(kind="model", name=name, weights_sha256="b" * 64),
-        dataset=DatasetRef(path="/data/zod-sam", config="frames-384", split=split, target="camera_label", manifest_sha256=manifest),
+        dataset=DatasetRef(path="/data/zod-sam", geometry=geometry, split=split, target="camera_label", manifest_sha256=manifest),
         groups=scores["groups"], overall=scores["overall"], environment={"torch": torch.__version__, "device": "cpu"},
     )
 
@@ -43,7 +44,8 @@ def test_record_round_trips_through_json(tmp_path, protocol):
     path = write_record(record, tmp_path / "sub" / "r.json")
     assert read_record(path) == record
     data = json.loads(path.read_text())
-    assert data["schema_version"] == 1 and data["classes"] == ["background", "vehicle", "sign", "human"]
+    assert data["schema_version"] == 2 and data["classes"] == ["background", "vehicle", "sign", "human"]
+    assert data["dataset"]["geometry"] == "frames-384" and "config" not in data["dataset"]
     group_keys = {"frames", "confusion", "miou", "iou", "precision", "recall", "fwiou"}
     assert set(data["groups"]["all"]) == (group_keys if protocol == "clft" else group_keys | {"aacc", "macc"})
     assert list(data["groups"]) == ["all", "day_fair", "night_rain", "snow"]
@@ -53,7 +55,9 @@ def test_record_round_trips_through_json(tmp_path, protocol):
 def test_invalid_records_are_refused_naming_the_file(tmp_path):
     data = json.loads(_record(0, "m").to_json())
     cases = {
-        "version.json": {**data, "schema_version": 2},
+        "version.json": {**data, "schema_version": 3},
+        "old_key.json": {**data, "dataset": _renamed(data["dataset"], "geometry", "config")},
+        "both_keys.json": {**data, "schema_version": 1, "dataset": {**data["dataset"], "config": "frames-384"}},
         "fraction.json": {**data, "groups": {**data["groups"], "all": {**data["groups"]["all"], "miou": 48.1}}},
         "keys.json": {**data, "groups": {**data["groups"], "all": {**data["groups"]["all"], "aacc": 0.5, "macc": 0.5}}},
         "no_all.json": {**data, "groups": {"snow": data["groups"]["snow"]}},
@@ -65,6 +69,24 @@ def test_invalid_records_are_refused_naming_the_file(tmp_path):
     (tmp_path / "garbage.json").write_text("{")
     with pytest.raises(RecordError, match="garbage.json"):
         read_record(tmp_path / "garbage.json")
+
+
+def _renamed(mapping: dict, old: str, new: str) -> dict:
+    """``mapping`` with the key ``old`` renamed ``new``, in place (key order kept)."""
+    return {(new if key == old else key): value for key, value in mapping.items()}
+
+
+def test_a_schema_1_record_reads_as_schema_2_and_shares_a_leaderboard(tmp_path):
+    record = _record(0, "old")
+    data = json.loads(record.to_json())
+    old = tmp_path / "old.json"  # as eval wrote it before the geometry was called so: dataset.config, schema 1
+    old.write_text(json.dumps({**data, "schema_version": 1, "dataset": _renamed(data["dataset"], "geometry", "config")}))
+    read = read_record(old)
+    assert read == record and read.dataset.geometry == "frames-384"
+    again = json.loads(write_record(read, tmp_path / "again.json").read_text())
+    assert again["schema_version"] == 2 and again["dataset"] == data["dataset"]
+    new = write_record(_record(1, "new"), tmp_path / "new.json")
+    assert "Leaderboard: frames-384/test" in leaderboard({"old": read, "new": read_record(new)})
 
 
 def test_table_three_layout():
@@ -91,6 +113,7 @@ def test_leaderboard_sorts_by_mIoU(tmp_path, capsys):
     "change, message",
     [
         ({"split": "validation"}, "different split"),
+        ({"geometry": "frames-768"}, "different geometry"),
         ({"protocol": "standard"}, "different protocol"),
         ({"manifest": "c" * 64}, "different dataset build"),
     ],

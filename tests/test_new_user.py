@@ -76,7 +76,7 @@ def test_exact_predictions_of_the_trap_counts_score_exactly_one_and_make_a_recor
     assert scores["groups"]["all"]["fwiou"] == 1.0 and scores["groups"]["all"]["aacc"] == 1.0
     record = EvaluationRecord(
         protocol="standard", classes=NAMES, preset="zod-baseline", source=Source(kind="predictions", name="exact"),
-        dataset=DatasetRef(path="x", config="frames-384", split="test", target="camera_label", manifest_sha256=None),
+        dataset=DatasetRef(path="x", geometry="frames-384", split="test", target="camera_label", manifest_sha256=None),
         groups=scores["groups"], overall=scores["overall"], environment={},
     )
     assert record.groups["all"].fwiou == 1.0

@@ -1,9 +1,13 @@
 """Evaluation result records: the versioned JSON other tools read, its tables, leaderboards and model-index.
 
-A record (:class:`EvaluationRecord`, ``schema_version`` 1) holds the confusion matrices and metrics of one
+A record (:class:`EvaluationRecord`, ``schema_version`` 2) holds the confusion matrices and metrics of one
 scored source (a model or a predictions folder) on one built split, per condition group and pooled
 (``all``), under one protocol (docs/method.md section 9). Values are fractions in [0, 1]; an undefined
 value (a class with an empty union, no truth pixel, ...) is ``null``.
+
+Schema 1 differs only in the name of the scored geometry: ``dataset.config`` (now ``dataset.geometry``).
+A schema 1 record is read as its schema 2 equivalent (silently: it is a valid record of its time, and
+nothing is lost), so old and new records share a leaderboard; writing it again writes schema 2.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from .errors import ZodSamError
 from .metrics import Protocol
 from .version import installed_version
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 #: Packages whose versions a record's ``environment`` lists.
 ENVIRONMENT_PACKAGES = ("zod-sam-dataset", "torch", "torchvision", "timm", "datasets", "numpy", "opencv-python-headless")
 
@@ -48,10 +52,11 @@ class Source(_Strict):
 
 
 class DatasetRef(_Strict):
-    """The built split scored: folder, config, split, target column and the folder's manifest sha256."""
+    """The built split scored: folder, geometry (the dataset config: ``frames-384``, ``frames-768``), split,
+    target column and the folder's manifest sha256."""
 
     path: str
-    config: str
+    geometry: str
     split: str
     target: str
     manifest_sha256: str | None
@@ -115,9 +120,10 @@ class Overall(_Strict):
 
 
 class EvaluationRecord(_Strict):
-    """One evaluation: the JSON keys of the record format, schema version 1."""
+    """One evaluation: the JSON keys of the record format, schema version 2 (a schema 1 record is read
+    as schema 2: :meth:`_from_schema_1`)."""
 
-    schema_version: Literal[1] = SCHEMA_VERSION
+    schema_version: Literal[2] = SCHEMA_VERSION
     protocol: Protocol
     classes: list[str]
     preset: str
@@ -127,6 +133,20 @@ class EvaluationRecord(_Strict):
     groups: dict[str, StandardGroup | ClftGroup]
     overall: Overall | None
     environment: dict[str, str]
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_schema_1(cls, data: object) -> object:
+        """Schema 1 data as schema 2: ``dataset.config`` renamed ``dataset.geometry`` (a schema 1 record
+        that already has ``geometry``, or schema 2 data with ``config``, stays as it is, for the
+        validation to refuse)."""
+        if not isinstance(data, dict) or data.get("schema_version") != 1 or not isinstance(data.get("dataset"), dict):
+            return data
+        dataset = data["dataset"]
+        if "config" not in dataset or "geometry" in dataset:
+            return data
+        renamed = {("geometry" if key == "config" else key): value for key, value in dataset.items()}
+        return {**data, "schema_version": SCHEMA_VERSION, "dataset": renamed}
 
     @model_validator(mode="after")
     def _consistent(self) -> EvaluationRecord:
@@ -207,7 +227,7 @@ def format_table(record: EvaluationRecord) -> str:
     everything = record.groups["all"]
     rows.append(["all", *(_percent(everything.iou[c]) for c in classes), _percent(everything.miou)])
     title = (
-        f"{record.source.name} ({record.source.kind}) on {record.dataset.config}/{record.dataset.split}, "
+        f"{record.source.name} ({record.source.kind}) on {record.dataset.geometry}/{record.dataset.split}, "
         f"target {record.dataset.target}, preset {record.preset}, protocol {record.protocol}, "
         f"{record.frame_selection.describe()}; IoU %"
     )
@@ -215,14 +235,14 @@ def format_table(record: EvaluationRecord) -> str:
 
 
 #: What must be equal for two records to sit on one leaderboard.
-COMPARABLE_KEYS: tuple[str, ...] = ("manifest_sha256", "config", "split", "target", "protocol", "classes", "frames scored")
+COMPARABLE_KEYS: tuple[str, ...] = ("manifest_sha256", "geometry", "split", "target", "protocol", "classes", "frames scored")
 
 
 def _identity(record: EvaluationRecord) -> dict[str, object]:
     dataset = record.dataset
     return {
         "manifest_sha256": dataset.manifest_sha256,
-        "config": dataset.config,
+        "geometry": dataset.geometry,
         "split": dataset.split,
         "target": dataset.target,
         "protocol": record.protocol,
@@ -232,7 +252,7 @@ def _identity(record: EvaluationRecord) -> dict[str, object]:
 
 
 def check_comparable(records: Mapping[str, EvaluationRecord]) -> None:
-    """Raise :class:`RecordError` unless every record scores the same dataset build, config, split,
+    """Raise :class:`RecordError` unless every record scores the same dataset build, geometry, split,
     target, protocol, classes and frame selection (:meth:`FrameSelection.identity`; the dropped frames
     follow from it and the build) (``records``: file name -> record)."""
     items = list(records.items())
@@ -275,7 +295,7 @@ def leaderboard(records: Mapping[str, EvaluationRecord]) -> str:
         ])
     dataset = first.dataset
     title = (
-        f"Leaderboard: {dataset.config}/{dataset.split}, target {dataset.target}, protocol {first.protocol}, "
+        f"Leaderboard: {dataset.geometry}/{dataset.split}, target {dataset.target}, protocol {first.protocol}, "
         f"frames {first.frame_selection.identity()}, ranked by {ranked_by}; IoU % (classes: the all group)"
     )
     return title + "\n\n" + _markdown(["rank", "source", ranked_by, *conditions, *classes], rows)
@@ -286,7 +306,7 @@ def eval_results(record: EvaluationRecord, *, dataset_id: str = "zod-sam", datas
 
     Every group's mIoU, FW-IoU (and aAcc, mAcc), per-class IoU, precision and recall, and the
     overall means become one metric each: ``metric_config`` is the group, ``metric_name`` reads
-    ``<split>/<group>/<metric>[/<class>]``; the dataset's config, split, target, protocol and preset (and a
+    ``<split>/<group>/<metric>[/<class>]``; the dataset's geometry (``dataset_config``), split, target, protocol and preset (and a
     frame selection other than ``all``) are in the shared dataset fields. Undefined (null) values have no
     model-index form and are left out.
     """
@@ -298,7 +318,7 @@ def eval_results(record: EvaluationRecord, *, dataset_id: str = "zod-sam", datas
         "task_name": "Semantic Segmentation",
         "dataset_type": dataset_id,
         "dataset_name": dataset_name,
-        "dataset_config": dataset.config,
+        "dataset_config": dataset.geometry,
         "dataset_split": dataset.split,
         "dataset_args": {"target": dataset.target, "protocol": record.protocol, "preset": record.preset},
     }

@@ -106,7 +106,7 @@ def _add_run_options(parser: argparse.ArgumentParser, config_class: str, root_op
         help=f"model size of the predictor ({sizes}; default vit_h, for sam2 sam2.1_hiera_large)",
     )
     parser.add_argument("--config", help=f"YAML/JSON {config_class} file")
-    parser.add_argument("--geometry", choices=(*GEOMETRIES, "all"), default="all", help="configs to write (default all)")
+    parser.add_argument("--geometry", choices=(*GEOMETRIES, "all"), default="all", help="geometries to write (default all)")
     parser.add_argument("--num-proc", type=positive_int, default=1, help="worker processes, each with its own predictor")
     parser.add_argument("--shard", type=shard, help="I/N: build only shard I of N (combine with 'zod-sam merge')")
     parser.add_argument("--batch-frames", type=positive_int, help="frames per committed batch (resume unit; default 2)")
@@ -287,7 +287,7 @@ def cmd_stats(args: argparse.Namespace) -> int:
         quality, text = quality_report(Path(args.out), args.geometry)
         print(text)
     target = Path(args.json) if args.json else Path(args.out) / f"table_one.{args.geometry}.json"
-    write_atomic(target, dump_json({"config": args.geometry, "label": label, "rows": table, **({"quality": quality} if quality else {})}))
+    write_atomic(target, dump_json({"geometry": args.geometry, "label": label, "rows": table, **({"quality": quality} if quality else {})}))
     print(f"wrote {target}")
     return 0
 

@@ -10,11 +10,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..argtypes import non_negative_int, positive_int
+from ..argtypes import DeprecatedAlias, non_negative_int, positive_int
 from ..pipeline import GEOMETRIES
 
 #: The ``eval`` options passed on to :func:`~zod_sam_dataset.evaluation.run.evaluate_split` by name.
-_EVAL_OPTIONS = ("config", "split", "target", "preset", "protocol", "predictions", "model", "weights", "mode", "device",
+_EVAL_OPTIONS = ("geometry", "split", "target", "preset", "protocol", "predictions", "model", "weights", "mode", "device",
                  "batch_size", "num_workers", "save_predictions", "frames_scored", "reference_batch_size")
 
 
@@ -22,8 +22,9 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
     """Add ``eval`` and ``leaderboard`` to the ``zod-sam`` subcommands ``commands``."""
     evaluate = commands.add_parser("eval", help="score a model or a predictions folder on a built split (a result record)")
     evaluate.add_argument("--dataset", required=True, help="built dataset folder")
-    evaluate.add_argument("--geometry", "--config", dest="config", choices=GEOMETRIES, default="frames-384",
-                          help="dataset config (geometry) to score (default frames-384)")
+    evaluate.add_argument("--geometry", choices=GEOMETRIES, default="frames-384", help="geometry to score (default frames-384)")
+    evaluate.add_argument("--config", dest="geometry", choices=GEOMETRIES, default=argparse.SUPPRESS, help=argparse.SUPPRESS,
+                          action=DeprecatedAlias)
     evaluate.add_argument("--split", default="test", help="split (default test)")
     evaluate.add_argument("--target", choices=("camera_label", "sam_label", "lidar_label", "refined_label", "manual_label"),
                           default="camera_label", help="label column scored against (default camera_label, the paper's "

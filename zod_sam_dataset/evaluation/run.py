@@ -33,6 +33,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
 from ..devices import check_device
+from ..deprecation import renamed_keywords
 from ..errors import ZodSamError
 from ..hashing import sha256_file
 from ..metrics import Protocol
@@ -64,7 +65,7 @@ class EvalSplit:
     """A built split opened for scoring.
 
     Attributes:
-        path, config, split, target: what :func:`open_eval_split` was given.
+        path, geometry, split, target: what :func:`open_eval_split` was given.
         dataset: the ``datasets`` split.
         frame_ids, conditions: per example, in dataset order (condition names, whatever the column type).
         size: (H, W) of the target label maps.
@@ -72,7 +73,7 @@ class EvalSplit:
     """
 
     path: Path
-    config: str
+    geometry: str
     split: str
     target: str
     dataset: datasets.Dataset
@@ -88,26 +89,28 @@ class EvalSplit:
 
     def reference(self) -> DatasetRef:
         """The record's ``dataset`` entry."""
-        return DatasetRef(path=str(self.path.resolve()), config=self.config, split=self.split, target=self.target,
+        return DatasetRef(path=str(self.path.resolve()), geometry=self.geometry, split=self.split, target=self.target,
                           manifest_sha256=self.manifest_sha256)
 
 
+@renamed_keywords(config="geometry")
 def open_eval_split(
-    path: str | os.PathLike, config: str = "frames-384", split: str = "test", target: str = "camera_label",
+    path: str | os.PathLike, geometry: str = "frames-384", split: str = "test", target: str = "camera_label",
     cache_dir: str | None = None,
 ) -> EvalSplit:
-    """Open ``split`` of the ``config`` of a built folder for scoring against ``target``."""
+    """Open ``split`` of the ``geometry`` of a built folder for scoring against ``target`` (the keyword
+    ``config=`` is a deprecated spelling of ``geometry=``)."""
     if target not in TARGETS:
         raise EvaluationError(f"unknown target {target!r}; known: {', '.join(TARGETS)}")
-    dataset = open_split(path, config, split, cache_dir=cache_dir)
+    dataset = open_split(path, geometry, split, cache_dir=cache_dir)
     if not len(dataset):
-        raise EvaluationError(f"{path} ({config}): split {split!r} has no frames")
+        raise EvaluationError(f"{path} ({geometry}): split {split!r} has no frames")
     if target not in dataset.column_names:
         present = [c for c in TARGETS if c in dataset.column_names]
-        raise EvaluationError(f"{path} ({config}/{split}) has no {target!r} column; its label columns: {', '.join(present)}")
+        raise EvaluationError(f"{path} ({geometry}/{split}) has no {target!r} column; its label columns: {', '.join(present)}")
     first = with_torch_images(dataset.select(range(1)), [target])[0][target]
     return EvalSplit(
-        path=Path(path), config=config, split=split, target=target, dataset=dataset,
+        path=Path(path), geometry=geometry, split=split, target=target, dataset=dataset,
         frame_ids=list(dataset["frame_id"]), conditions=condition_names(dataset),
         size=tuple(first.shape[-2:]), manifest_sha256=manifest_sha256(path),
     )
@@ -151,7 +154,7 @@ def score_predictions(
         try:
             return decode_png(None if cell is None else cell["bytes"])
         except PngError as error:
-            raise EvaluationError(f"{data.path} ({data.config}/{data.split}) frame {data.frame_ids[index]}: {data.target}: {error}") from None
+            raise EvaluationError(f"{data.path} ({data.geometry}/{data.split}) frame {data.frame_ids[index]}: {data.target}: {error}") from None
 
     def load(indices: range) -> tuple[BatchCounts, list[str]]:
         """Decode and count one chunk (in a loader thread: decoding and counting release the GIL)."""
@@ -393,10 +396,11 @@ def make_evaluator(preset: str | TrainingPreset, protocol: Protocol) -> Segmenta
         raise EvaluationError(str(error).strip("'\"")) from None
 
 
+@renamed_keywords(config="geometry")
 def evaluate_split(
     dataset: str | os.PathLike,
     *,
-    config: str = "frames-384",
+    geometry: str = "frames-384",
     split: str = "test",
     target: str = "camera_label",
     preset: str = "zod-baseline",
@@ -418,7 +422,8 @@ def evaluate_split(
 
     ``frames_scored``: ``all`` (every frame of the split) or ``clft-reference`` (:mod:`.reference`: the
     frames the authors' test_clft.py scores with batches of ``reference_batch_size``; only those are
-    read, run through the model and saved, and the record names the others).
+    read, run through the model and saved, and the record names the others). ``geometry``: the dataset
+    config scored (``frames-384``, ``frames-768``); the keyword ``config=`` is a deprecated spelling of it.
     """
     if frames_scored not in FRAMES_SCORED:
         raise EvaluationError(f"unknown --frames-scored {frames_scored!r}; known: {', '.join(FRAMES_SCORED)}")
@@ -429,7 +434,7 @@ def evaluate_split(
     if model is not None:
         check_device(device)  # before the split is opened: a device the machine lacks is one line, not a traceback
     evaluator = make_evaluator(preset, protocol)
-    data = open_eval_split(dataset, config, split, target, cache_dir=cache_dir)
+    data = open_eval_split(dataset, geometry, split, target, cache_dir=cache_dir)
     kind = "iseauto" if "manual_label" in data.dataset.column_names else "zod"
     if evaluator.preset.dataset != kind:
         raise EvaluationError(f"preset {preset!r} maps {evaluator.preset.dataset} label ids, but {dataset} is a {kind} build: "
@@ -458,7 +463,7 @@ def select_frames(data: EvalSplit, kind: str, frames_scored: str, batch_size: in
         raise EvaluationError(f"the reference batch size must be positive, got {batch_size}")
     chosen = reference_frames(data.frame_ids, data.conditions, batch_size, published_test_lists(kind))
     if not chosen.kept:
-        raise EvaluationError(f"{data.path} ({data.config}/{data.split}): no condition has {batch_size} frames, so "
+        raise EvaluationError(f"{data.path} ({data.geometry}/{data.split}): no condition has {batch_size} frames, so "
                               f"--frames-scored clft-reference (batch {batch_size}) would score nothing")
     selection = FrameSelection(mode="clft-reference", batch_size=batch_size, order=chosen.order, dropped=chosen.dropped)
     return data.subset(chosen.kept), selection

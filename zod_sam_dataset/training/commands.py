@@ -9,11 +9,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..argtypes import non_negative_int, positive_int
+from ..argtypes import DeprecatedAlias, non_negative_int, positive_int
+from ..pipeline import GEOMETRIES
 
 #: Command-line flag -> TrainConfig field, for the flags that set a config field when given.
 _FIELD_FLAGS = {
-    "model": "model", "config": "geometry", "target": "target", "preset": "preset", "mode": "mode",
+    "model": "model", "geometry": "geometry", "target": "target", "preset": "preset", "mode": "mode",
     "schedule": "schedule", "epochs": "epochs", "lr": "lr", "batch_size": "batch_size", "init": "init",
     "seed": "seed", "patience": "patience", "keep_best": "keep_best", "pretrained_backbone": "pretrained_backbone",
 }
@@ -34,8 +35,9 @@ def add_train_options(parser: argparse.ArgumentParser) -> None:
     """The options of ``zod-sam train`` (flags override the fields of ``--recipe``)."""
     parser.add_argument("--model", help="architecture: clft_base, clft_hybrid (default), clft_large, clft_tiny, deeplabv3plus")
     parser.add_argument("--dataset", required=True, help="built dataset folder (zod-sam build ... OUT)")
-    parser.add_argument("--config", "--geometry", dest="config", choices=("frames-384", "frames-768"),
-                        help="dataset config (geometry) to train on (default frames-384)")
+    parser.add_argument("--geometry", choices=GEOMETRIES, help="geometry to train on (default frames-384)")
+    parser.add_argument("--config", dest="geometry", choices=GEOMETRIES, default=argparse.SUPPRESS, help=argparse.SUPPRESS,
+                        action=DeprecatedAlias)
     parser.add_argument("--target", choices=("camera_label", "sam_label", "lidar_label", "refined_label", "manual_label"),
                         help="label column (default camera_label; Iseauto-SAM: refined_label or manual_label)")
     parser.add_argument("--preset", help="training preset: zod-baseline (default), zod-vehicle, zod-sign, zod-human, ...")
