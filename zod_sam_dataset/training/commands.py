@@ -9,22 +9,35 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..argtypes import non_negative_int, positive_int
+from ..argtypes import DeprecatedAlias, non_negative_int, positive_int
+from ..pipeline import GEOMETRIES
 
 #: Command-line flag -> TrainConfig field, for the flags that set a config field when given.
 _FIELD_FLAGS = {
-    "model": "model", "config": "geometry", "target": "target", "preset": "preset", "mode": "mode",
+    "model": "model", "geometry": "geometry", "target": "target", "preset": "preset", "mode": "mode",
     "schedule": "schedule", "epochs": "epochs", "lr": "lr", "batch_size": "batch_size", "init": "init",
     "seed": "seed", "patience": "patience", "keep_best": "keep_best", "pretrained_backbone": "pretrained_backbone",
 }
+
+
+def add_commands(commands: argparse._SubParsersAction) -> None:
+    """Add ``train``, ``bundle`` and ``weights`` to the ``zod-sam`` subcommands ``commands``."""
+    train = commands.add_parser("train", help="train a model-zoo architecture on a built dataset folder (torchrun: DDP)")
+    add_train_options(train)
+    train.set_defaults(handler=cmd_train)
+    bundle = commands.add_parser("bundle", help="pack vehicle, sign and human specialist checkpoints into an ensemble bundle")
+    _add_bundle_options(bundle)
+    bundle.set_defaults(handler=cmd_bundle)
+    _add_weights_options(commands.add_parser("weights", help="the user weights registry"))
 
 
 def add_train_options(parser: argparse.ArgumentParser) -> None:
     """The options of ``zod-sam train`` (flags override the fields of ``--recipe``)."""
     parser.add_argument("--model", help="architecture: clft_base, clft_hybrid (default), clft_large, clft_tiny, deeplabv3plus")
     parser.add_argument("--dataset", required=True, help="built dataset folder (zod-sam build ... OUT)")
-    parser.add_argument("--config", "--geometry", dest="config", choices=("frames-384", "frames-768"),
-                        help="dataset config (geometry) to train on (default frames-384)")
+    parser.add_argument("--geometry", choices=GEOMETRIES, help="geometry to train on (default frames-384)")
+    parser.add_argument("--config", dest="geometry", choices=GEOMETRIES, default=argparse.SUPPRESS, help=argparse.SUPPRESS,
+                        action=DeprecatedAlias)
     parser.add_argument("--target", choices=("camera_label", "sam_label", "lidar_label", "refined_label", "manual_label"),
                         help="label column (default camera_label; Iseauto-SAM: refined_label or manual_label)")
     parser.add_argument("--preset", help="training preset: zod-baseline (default), zod-vehicle, zod-sign, zod-human, ...")
@@ -83,7 +96,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_bundle_options(parser: argparse.ArgumentParser) -> None:
+def _add_bundle_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("vehicle", help="zod-vehicle specialist checkpoint (.safetensors with its .json)")
     parser.add_argument("sign", help="zod-sign specialist checkpoint")
     parser.add_argument("human", help="zod-human specialist checkpoint")
@@ -98,7 +111,7 @@ def cmd_bundle(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_weights_options(parser: argparse.ArgumentParser) -> None:
+def _add_weights_options(parser: argparse.ArgumentParser) -> None:
     actions = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
     add = actions.add_parser("add", help="register a trained checkpoint so that torch.hub.load(..., weights=NAME) loads it")
     add.add_argument("checkpoint", help="checkpoint .safetensors written by zod-sam train (its .json beside it)")
