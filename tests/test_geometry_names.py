@@ -57,5 +57,5 @@ def test_the_default_names_are_defined_once():
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.Tuple) and {getattr(e, "value", None) for e in node.elts} == set(GEOMETRIES):
                 offenders.append(f"{path.relative_to(package)}:{node.lineno}")
-    # training keeps its own Literal and choices until its branch takes GEOMETRIES from here (issue 19 item 3)
-    assert sorted(offenders) == ["training/commands.py:26", "training/config.py:77"], offenders
+    # TrainConfig.geometry keeps its own Literal (a pydantic field type) until the training side takes it from here
+    assert sorted(offenders) == ["training/config.py:77"], offenders

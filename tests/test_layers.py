@@ -17,12 +17,9 @@ ROOT = PACKAGE.name
 
 #: Cross-module private imports outside issue 19's builders work, left to the branches that own the
 #: modules; remove an entry when its import goes.
-KNOWN_PRIVATE: set[tuple[str, str, str]] = {
-    ("zod_sam_dataset.triage.commands", "zod_sam_dataset.cli", "_size"),  # issue 19 item 6: each feature owns its CLI commands
-}
+KNOWN_PRIVATE: set[tuple[str, str, str]] = set()
 #: Import cycles, likewise.
 KNOWN_CYCLES: set[frozenset[str]] = {
-    frozenset({"zod_sam_dataset.cli", "zod_sam_dataset.triage.commands"}),  # issue 19 item 6 (the `_size` above)
     frozenset({"zod_sam_dataset.model_zoo.user_registry", "zod_sam_dataset.model_zoo.weights"}),  # issue 19 item 3
 }
 
