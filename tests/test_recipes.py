@@ -40,3 +40,20 @@ def test_a_config_of_another_dataset_is_refused_before_any_work(small_zod_tree, 
     with pytest.raises(BuildError, match=r"IseautoBuildConfig is not a ZOD-SAM build config \(ZodBuildConfig\); nothing was built"):
         build_zod(tmp_path / "out", IseautoBuildConfig(), zod_root=root)
     assert not (tmp_path / "out").exists()
+
+
+def test_iseauto_stats_refuse_label_ids_outside_the_taxonomy_as_a_library_error(tmp_path):
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from zod_sam_dataset.builders.examples import PNG_PARAMS, png_bytes
+    from zod_sam_dataset.builders.iseauto_sam import measure_label_shares
+    from zod_sam_dataset.stats import LabelMapError
+
+    cell = {"bytes": png_bytes(np.full((4, 4), 3, np.uint8), PNG_PARAMS["sam_label"]), "path": None}
+    folder = tmp_path / "data" / "frames-384"
+    folder.mkdir(parents=True)
+    pq.write_table(pa.Table.from_pylist([{"condition": 0, "manual_label": cell, "refined_label": cell}]), folder / "test-00000-of-00001.parquet")
+    with pytest.raises(LabelMapError, match=r"test-00000-of-00001.parquet \(row group 0\): a label map holds ids outside 0, 1, 2"):
+        measure_label_shares(tmp_path, "frames-384")
