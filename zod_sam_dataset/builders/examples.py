@@ -23,7 +23,7 @@ from ..geometry_names import GEOMETRIES
 from ..pipeline import FrameAnnotation, annotate_frame, render_examples
 from ..predictors import FrameBatchingPredictor, MaskPredictor
 from ..sources.frame import FrameError, RawFrame
-from ..taxonomy import CONDITIONS
+from .schema import CLASS_LABEL_COLUMNS, POINT_FIELDS
 
 _UNFILTERED = [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
 #: OpenCV ``imencode`` parameters of each image column. The camera image keeps libpng's adaptive row
@@ -38,10 +38,6 @@ PNG_PARAMS: dict[str, list[int]] = {
 }
 IMAGE_COLUMNS: tuple[str, ...] = tuple(PNG_PARAMS)
 POINTS_COLUMN = "lidar_points"
-#: The fields of a ``lidar_points`` row (a ``datasets.Array2D`` of shape (None, 5), float32).
-POINT_FIELDS: tuple[str, ...] = ("u", "v", "x", "y", "z")
-#: ``ClassLabel`` columns: name -> class names in id order (the string of an example is stored as its id).
-CLASS_LABEL_COLUMNS: dict[str, tuple[str, ...]] = {"condition": CONDITIONS}
 
 
 @dataclass(frozen=True)

@@ -5,8 +5,7 @@ from __future__ import annotations
 import pyarrow as pa
 
 from ..taxonomy import ISEAUTO_CONDITIONS, id2label, training_class_remaps
-from .examples import POINT_FIELDS
-from .schema import storage_schema
+from .schema import POINT_FIELDS, storage_schema
 
 DATASET = "iseauto-sam"
 LABEL_COLUMNS: tuple[str, ...] = ("manual_label", "refined_label")

@@ -1,4 +1,5 @@
-"""The Arrow schema of a dataset's rows, as build workers write them (no dataset of its own).
+"""The Arrow schema of a dataset's rows, as build workers write them, and the column conventions every
+dataset shares (the LiDAR point fields, the ``ClassLabel`` columns); no dataset of its own.
 
 ``datasets.Features`` become a plain Arrow schema whose extension types (``Array2D``) are stored as
 their storage types, so that workers unpickle the schema without importing ``datasets``.
@@ -9,6 +10,13 @@ from __future__ import annotations
 import json
 
 import pyarrow as pa
+
+from ..taxonomy import CONDITIONS
+
+#: The fields of a ``lidar_points`` row (a ``datasets.Array2D`` of shape (None, 5), float32).
+POINT_FIELDS: tuple[str, ...] = ("u", "v", "x", "y", "z")
+#: ``ClassLabel`` columns: name -> class names in id order (the string of an example is stored as its id).
+CLASS_LABEL_COLUMNS: dict[str, tuple[str, ...]] = {"condition": CONDITIONS}
 
 
 def _storage_field(field: pa.Field) -> pa.Field:

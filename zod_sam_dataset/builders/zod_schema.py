@@ -10,8 +10,7 @@ import pyarrow as pa
 from ..prompts import DROP_REASONS
 from ..taxonomy import CONDITIONS, LABEL_NAMES, id2label, training_class_remaps
 from ..triage.signals import SIGNAL_FIELDS
-from .examples import CLASS_LABEL_COLUMNS, POINT_FIELDS
-from .schema import storage_schema
+from .schema import CLASS_LABEL_COLUMNS, POINT_FIELDS, storage_schema
 
 DEFAULT_GEOMETRY = "frames-768"
 
