@@ -26,7 +26,11 @@ from ..version import DatasetVersion
 from .build import build_zod, predictor_weights
 from .dataset_info import zod_sam_info
 from .manifest import build_fingerprint
-from .zod_schema import DEFAULT_GEOMETRY, description, zod_sam_features
+from .zod_schema import DEFAULT_GEOMETRY, LABEL_COLUMNS, LABEL_INFO_KEY, description, label_info, rows_schema, zod_sam_features
+
+#: The builder, and the columns it serves under the names this module had before they moved to
+#: :mod:`.zod_schema` (``from zod_sam_dataset.builders.zod_sam import label_info`` keeps working).
+__all__ = ["LABEL_COLUMNS", "LABEL_INFO_KEY", "ZodSam", "ZodSamConfig", "builder_hash", "label_info", "rows_schema", "zod_sam_features"]
 
 
 class ZodSamConfig(datasets.BuilderConfig):
