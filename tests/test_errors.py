@@ -35,6 +35,7 @@ def test_builtin_bases_are_kept_for_callers_that_catch_them():
 
     assert issubclass(ConfigError, ValueError)
     assert issubclass(CheckpointNotFoundError, FileNotFoundError)
+    assert issubclass(UsageError, ValueError)
 
 
 def _run_with_handler(monkeypatch, handler, argv=("verify", "somewhere")) -> int:

@@ -20,6 +20,6 @@ class ZodSamError(Exception):
     """
 
 
-class UsageError(ZodSamError):
+class UsageError(ZodSamError, ValueError):
     """Bad command-line input (a combination of flags, a path that is not a folder); the CLI reports it
     as one line with exit code 2."""
