@@ -125,8 +125,10 @@ def test_every_float_field_refuses_non_finite_values(bad):
 def test_identity_leaves_out_the_run_time_fields_and_joins_back():
     config = parse_config(ZodBuildConfig, {"predictor": {"sam_checkpoint": "/w/sam.pth", "device": "cuda:1", "batch_size": 8}})
     identity, runtime = identity_dict(config), runtime_dict(config)
-    assert set(identity["predictor"]) == {"backend", "working_long_side", "sam_model", "mask_threshold", "autocast", "encoder", "encoder_batch"}
-    assert runtime == {"predictor": {"sam_checkpoint": "/w/sam.pth", "sam_checkpoint_sha256": None, "device": "cuda:1", "batch_size": 8}}
+    assert set(identity["predictor"]) == {
+        "backend", "working_long_side", "sam_model", "mask_threshold", "autocast", "encoder", "encoder_batch", "batch_size", "threads"
+    }  # the decoder's chunk and the forwards' thread count round the logits (issue 23)
+    assert runtime == {"predictor": {"sam_checkpoint": "/w/sam.pth", "sam_checkpoint_sha256": None, "device": "cuda:1"}}
     assert parse_config(ZodBuildConfig, with_runtime(identity, runtime)) == config
     assert runtime_dict(parse_config(ZodBuildConfig, {"predictor": {"backend": "box"}})) == {}
 

@@ -82,8 +82,7 @@ def test_a_shard_of_another_checkpoint_is_refused_naming_both_hashes(tiny_as_vit
 def test_resume_with_other_run_time_settings_continues(tiny_as_vit_b, small_zod_tree, tmp_path):
     """Stopped after its first third of batches (a shard), the build resumes with the checkpoint at
     another path and ends with the bytes of an uninterrupted build; a resume with another batch size
-    continues too (SAM logits within float noise of the threshold may flip with the batch size: see
-    tests/test_predictors.py, so only the continuation is asserted there)."""
+    is refused: the decoder's chunk rounds the logits, so it is part of the identity (issue 23)."""
     root, _ = small_zod_tree
     checkpoint = _checkpoint(tmp_path / "sam.pth")
     moved = tmp_path / "elsewhere" / "sam.pth"
@@ -99,24 +98,23 @@ def test_resume_with_other_run_time_settings_continues(tiny_as_vit_b, small_zod_
 
     other = tmp_path / "other"
     build_zod(other, _sam_config(checkpoint, batch_size=1), zod_root=root, geometries=GEOMETRY, shard=(0, 3))
-    assert build_zod(other, _sam_config(moved, batch_size=5), zod_root=root, geometries=GEOMETRY, resume=True)["built"] == 6
-    manifest = json.loads((other / "manifest.json").read_text())
-    assert manifest["fingerprint"] == json.loads((single / "manifest.json").read_text())["fingerprint"]
-    assert manifest["runtime"][0]["predictor"]["batch_size"] == 5
+    with pytest.raises(BuildError, match="holds an unfinished build of another config"):
+        build_zod(other, _sam_config(moved, batch_size=5), zod_root=root, geometries=GEOMETRY, resume=True)
 
 
 def test_the_device_and_other_run_time_fields_are_outside_the_identity(tmp_path):
-    """Content-level (this machine has no GPU to run on): device, batch size and checkpoint path do not
-    change the plan; the checkpoint's content and a field that changes the masks do."""
+    """Content-level (this machine has no GPU to run on): device and checkpoint path do not change the
+    plan; the checkpoint's content and the fields that change the masks (the threshold, the decoder's
+    batch size and the forwards' thread count, issue 23) do."""
     ids = ["000001", "000002"]
 
     def plan(**fields):
         return make_plan(_sam_config("/x/sam.pth", **fields), ids, GEOMETRY, split_mode="stratified", synthetic=False, weights={"sam_checkpoint": "a" * 64})
 
     base = plan()
-    assert plan(device="cuda:1").identity == base.identity == plan(batch_size=64).identity
+    assert plan(device="cuda:1").identity == base.identity
     assert make_plan(_sam_config("/other/copy.pth"), ids, GEOMETRY, split_mode="stratified", synthetic=False, weights={"sam_checkpoint": "a" * 64}) == base
-    assert plan(mask_threshold=0.5).fingerprint != base.fingerprint
+    assert base.fingerprint not in {plan(mask_threshold=0.5).fingerprint, plan(batch_size=64).fingerprint, plan(threads=2).fingerprint}
     other_weights = make_plan(_sam_config("/x/sam.pth"), ids, GEOMETRY, split_mode="stratified", synthetic=False, weights={"sam_checkpoint": "b" * 64})
     assert other_weights.fingerprint != base.fingerprint
     assert "/x/sam.pth" not in base.to_json().decode() and "cuda" not in base.to_json().decode()

@@ -56,14 +56,14 @@ split_fractions: [0.6, 0.2, 0.2]
 
 #: config_hash of build configs as the lax (pre-strict) parser gave them: the fingerprints of existing
 #: datasets, which strict parsing must not move.
-# SAM configs changed once on purpose: issue 21 added the identity fields encoder and encoder_batch.
+# SAM configs changed on purpose: issue 21 added the identity fields encoder and encoder_batch, issue 23 threads.
 PINNED_HASHES = {
-    "zod": "3c0c851594f0d8f06a49418f57d890a8881f37a0af8a0ccfa37dbafb0e6fa23e",
+    "zod": "9862ca7d2eb6956907d014c5033f3efbf84229ba15681b7aa3d9cda3d8730494",
     "zod_grabcut": "9f81f2f05984ef0cb06fbc559eba2095a148a65328a733eb12a1aee7ca026a45",
     "zod_box": "e79a5c392abe4681d6c2ac9373f14f4b4c7ba89d4f2796e399f0b514defd733a",
-    "iseauto": "183aeec239e360756506b368e297e082eb8ecc02167b0fd932276c2bfd068b98",
+    "iseauto": "5cdc0906b64e75322c93593c0dd809921b9470661a725f274c8c79a47056163e",
     "iseauto_grabcut": "3d6b84db1b994bb423391edf48b885993a9d732efb79330b4100232dc685084d",
-    "rich_yaml": "5b9e0bfd72c55e99b50664b1ac134a9623eb8f3d8942863777902acae5c5c6de",
+    "rich_yaml": "e73d0e4a918daf3b12aae6529aeca679ecf4353777da204aa6704ea794566975",
 }
 
 

@@ -12,7 +12,7 @@ is not the sexagesimal 90.
 
 The predictor config is a union discriminated by ``backend`` (:data:`PredictorConfig`): each backend
 has only its own fields, so a GrabCut setting cannot enter a SAM build's identity. Fields listed in a
-config's ``RUNTIME_FIELDS`` steer how a build runs, not what it writes (device, batch size, the
+config's ``RUNTIME_FIELDS`` steer how a build runs, not what it writes (the device, the
 checkpoint's path): :func:`identity_dict` leaves them out of the build fingerprint.
 """
 
@@ -107,11 +107,14 @@ class PromptConfig(StrictModel):
 class SamFamilyConfig(StrictModel):
     """Stage 2 with a SAM-family model: the fields of ``sam``, ``hq_sam`` and ``sam2`` (docs/method.md section 4).
 
-    ``encoder_batch`` frames go through the image encoder in one forward (prompts stay per frame); it
-    is part of the build's identity, since a batched forward need not round like one frame alone.
+    ``encoder_batch`` frames go through the image encoder in one forward (prompts stay per frame),
+    ``batch_size`` prompts through the decoder, and both forwards run on ``threads`` torch intra-op
+    threads: all three are part of the build's identity, since float sums round by the shapes and the
+    thread count of the forward (a mask logit at ``mask_threshold`` flips). So on one machine and device
+    a SAM build's bytes do not depend on ``--num-proc``, the shard split or the machine's core count.
     """
 
-    RUNTIME_FIELDS: ClassVar[tuple[str, ...]] = ("sam_checkpoint", "sam_checkpoint_sha256", "device", "batch_size")
+    RUNTIME_FIELDS: ClassVar[tuple[str, ...]] = ("sam_checkpoint", "sam_checkpoint_sha256", "device")
 
     backend: str
     sam_model: str
@@ -127,6 +130,9 @@ class SamFamilyConfig(StrictModel):
     device: str = Field("cpu", description="cpu, cuda, cuda:N or mps (checked against the machine when a build starts)")
     autocast: Literal["none", "fp16", "bf16"] = Field("none", description="mixed precision, CUDA only")
     encoder_batch: int = Field(1, ge=1, le=64, description="frames per image-encoder forward")
+    threads: int = Field(
+        1, ge=1, le=256, description="torch intra-op threads of the model's forwards (the caller's count is restored after)"
+    )
 
     @field_validator("device")
     @classmethod

@@ -5,7 +5,9 @@ embedding (several frames per encoder forward once announced with :meth:`SamMask
 then all prompts of the frame in chunks of ``batch_size`` through the package's own prompt decoder with
 ``multimask_output=False``, masks = the upscaled logits thresholded at ``mask_threshold``, score = the
 predicted IoU, the stability (docs/method.md section 11.1) from the same logits. Prompts are transformed exactly as the package's own per-prompt ``predict`` does, so the
-masks equal those of its one-box-at-a-time loop whatever the batch size (tested per backend).
+masks equal those of its one-box-at-a-time loop whatever the batch size (tested per backend) but for
+logits within float rounding of the threshold. Both forwards run on ``config.threads`` torch threads
+(:func:`torch_threads`), so the bytes do not depend on the process's own thread count (issue 23).
 :meth:`SamMaskPredictor.predict_points` does the same for single foreground-point prompts (the Iseauto
 edge refinement, docs/method.md section 8).
 
@@ -18,7 +20,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -53,6 +55,23 @@ def recommended_batch_size(device: str | torch.device) -> int:
     if torch.device(device).type == "cpu":
         return CPU_BATCH_SIZE
     return ACCELERATOR_BATCH_SIZE
+
+
+@contextlib.contextmanager
+def torch_threads(count: int) -> Iterator[None]:
+    """torch's intra-op thread count is ``count`` inside; the caller's count is restored after.
+
+    CPU kernels split their float sums by the thread count (SAM's image encoder and mask decoder on 1
+    and 2 threads differ by ~1e-6), so a fixed count makes a forward's bytes those of any process.
+    """
+    before = torch.get_num_threads()
+    if before != count:
+        torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
 
 
 class PromptModel(Protocol):
@@ -221,10 +240,15 @@ class SamMaskPredictor:
         model = load_model(config.sam_checkpoint, config.backend, model_type, sha256=config.sam_checkpoint_sha256, builders=builders)
         return cls(model, config)
 
-    def _autocast(self) -> contextlib.AbstractContextManager:
-        if self.device.type != "cuda" or self.config.autocast == "none":
-            return contextlib.nullcontext()
-        return torch.autocast(device_type="cuda", dtype=_AUTOCAST_DTYPES[self.config.autocast])
+    @contextlib.contextmanager
+    def _forward(self) -> Iterator[None]:
+        """Where the model runs: ``config.threads`` torch threads, and CUDA autocast when configured."""
+        with torch_threads(self.config.threads):
+            if self.device.type != "cuda" or self.config.autocast == "none":
+                yield
+                return
+            with torch.autocast(device_type="cuda", dtype=_AUTOCAST_DTYPES[self.config.autocast]):
+                yield
 
     def set_frames(self, images: Sequence[np.ndarray]) -> None:
         """Announce the full-resolution frames whose prompts come next.
@@ -242,7 +266,7 @@ class SamMaskPredictor:
     def embed(self, images: Sequence[np.ndarray]) -> list[Any]:
         """Embeddings of (h, w, 3) uint8 working images, ``encoder_batch`` per forward."""
         embeddings: list[Any] = []
-        with self._autocast():
+        with self._forward():
             for start in range(0, len(images), self.encoder_batch):
                 embeddings.extend(self.model.embed(images[start : start + self.encoder_batch]))
         return embeddings
@@ -307,7 +331,7 @@ class SamMaskPredictor:
         """The adapter's ``decode`` over ``count`` prompts (boxes (N, ...), or points (N, 1, 2) with labels (N, 1)) in chunks."""
         batch_size = self.config.batch_size or recommended_batch_size(self.config.device)
         masks, scores, stability = [], [], []
-        with self._autocast():
+        with self._forward():
             for start in range(0, count, batch_size):
                 chunk = slice(start, start + batch_size)
                 logits, iou = self.model.decode(
