@@ -1,7 +1,7 @@
 """Build manifests: software versions, thread counts and sha256 of every input read and output written.
 
 A manifest holds no timestamps and no absolute paths, so two builds of the same inputs with the same
-config are byte-identical but for its ``runtime`` record (device, batch size, processes, shards of the
+config are byte-identical but for its ``runtime`` record (device, processes, shards of the
 runs that made it). The build fingerprint is made of content only: the config without its run-time
 fields, the package version and the sha256 of the weights read (a SAM checkpoint is named by its
 content, not its path). :func:`verify` checks a built folder against its manifest.

@@ -4,7 +4,7 @@ Layout under ``<OUT>/_work/``:
 
 - ``plan.json``: what is being built (config, frame ids, geometries, split mode, batch size): the
   build's identity, free of run-time settings and paths.
-- ``runtime.json``: how the latest run of this folder ran (device, batch size, processes, shard),
+- ``runtime.json``: how the latest run of this folder ran (device, processes, shard),
   recorded in the manifest.
 - ``batches/<first>_<last>.<geometry>.arrow``: the encoded examples of one batch (Arrow IPC file).
 - ``batches/<first>_<last>.json``: the batch record (per frame: built or skipped and why, condition,
