@@ -279,10 +279,11 @@ def test_each_backend_has_only_its_own_fields_and_sizes():
             predictor_config(**fields)
 
 
-def test_encoder_and_encoder_batch_are_part_of_the_identity_the_paths_are_not():
-    config = SamPredictorConfig(sam_checkpoint="/a/sam.pth", encoder="fast", encoder_batch=4)
-    assert identity_dict(config)["encoder"] == "fast" and identity_dict(config)["encoder_batch"] == 4
-    assert set(runtime_dict(config)) == {"sam_checkpoint", "sam_checkpoint_sha256", "device", "batch_size"}
+def test_encoder_batch_size_and_threads_are_part_of_the_identity_the_paths_are_not():
+    config = SamPredictorConfig(sam_checkpoint="/a/sam.pth", encoder="fast", encoder_batch=4, batch_size=8, threads=2)
+    identity = identity_dict(config)
+    assert (identity["encoder"], identity["encoder_batch"], identity["batch_size"], identity["threads"]) == ("fast", 4, 8, 2)
+    assert set(runtime_dict(config)) == {"sam_checkpoint", "sam_checkpoint_sha256", "device"}
 
 
 @pytest.mark.parametrize(
