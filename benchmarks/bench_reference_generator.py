@@ -8,7 +8,8 @@ each mask painted where the map is background or the box's class id (vehicle 2 <
 < pedestrian 5) is at least the id there, and the map resized with INTER_NEAREST to a short side of
 768 and PNG-encoded (their annotation file; their camera and visualisation PNGs are not made). It is
 given the boxes our stage 1 kept (the rows' ``prompts``, in their order), so both sides prompt the same
-boxes; the selection itself is compared with the authors' rules in tests/test_prompts.py.
+boxes; the selection itself is tested against a plain reading of its rules (docs/method.md section 3)
+in tests/test_prompts.py.
 
 Ours is a whole ``build_zod`` of the same frames (frames-768 only: reading, prompts, SAM, fusion,
 camera and LiDAR labels, Parquet, card), once per ``--threads`` value (``predictor.threads``, issue 23).
