@@ -185,7 +185,8 @@ def main() -> None:
 
     long_side = max(args.width, args.height)  # masks at the image resolution
     sam_config = SamPredictorConfig(
-        working_long_side=long_side, device=args.device, batch_size=args.batch_size, sam_model=args.sam_model, sam_checkpoint=args.sam_checkpoint
+        working_long_side=long_side, device=args.device, batch_size=args.batch_size, sam_model=args.sam_model, sam_checkpoint=args.sam_checkpoint,
+        threads=torch.get_num_threads(),  # the threads of the per-component loop it is timed against
     )
     if args.sam_checkpoint:
         sam = make_predictor(sam_config)

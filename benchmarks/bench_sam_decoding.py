@@ -105,7 +105,7 @@ def max_abs_logit(reference, boxes: np.ndarray, differing: np.ndarray) -> float 
 
 def bench_model(name: str, image: np.ndarray, boxes: np.ndarray, chunks: list[int], repeats: int) -> dict:
     sam = MODEL_BUILDERS[name]()
-    predictor = SamMaskPredictor(sam, SamPredictorConfig(device="cpu"))
+    predictor = SamMaskPredictor(sam, SamPredictorConfig(device="cpu", threads=torch.get_num_threads()))  # the loop's threads
     frame = to_working_frame(image, boxes, predictor.config.working_long_side)
     _, set_image_s = timed(lambda: predictor.set_image(frame.image))
 

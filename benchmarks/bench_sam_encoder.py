@@ -99,8 +99,8 @@ def main() -> None:
     image, boxes = synthetic_road(rng), zod_sized_boxes(rng, args.boxes)
     reference_sam = random_sam(args.model, args.seed)
     predictors = {
-        "reference": SamMaskPredictor(reference_sam, SamPredictorConfig(sam_model=args.model)),
-        "fast": SamMaskPredictor(copy.deepcopy(reference_sam), SamPredictorConfig(sam_model=args.model, encoder="fast")),
+        "reference": SamMaskPredictor(reference_sam, SamPredictorConfig(sam_model=args.model, threads=torch.get_num_threads())),
+        "fast": SamMaskPredictor(copy.deepcopy(reference_sam), SamPredictorConfig(sam_model=args.model, encoder="fast", threads=torch.get_num_threads())),
     }
     frame = to_working_frame(image, boxes, 1024)
     times: dict[str, list[float]] = {"reference": [], "fast": []}
