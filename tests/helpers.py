@@ -54,9 +54,8 @@ def tree_files(folder: Path) -> dict[str, bytes]:
 
 
 def dataset_files(folder: Path) -> dict[str, bytes]:
-    """:func:`tree_files` of a dataset folder, the manifest without its ``runtime`` record (device, batch
-    size, processes and shards of the runs: the one part that may differ between builds of the same
-    dataset)."""
+    """:func:`tree_files` of a dataset folder, the manifest without its ``runtime`` record (device,
+    processes and shards of the runs: the one part that may differ between builds of the same dataset)."""
     files = tree_files(folder)
     if "manifest.json" in files:
         manifest = json.loads(files["manifest.json"])
