@@ -269,7 +269,7 @@ def test_builder_from_plain_arguments_gives_the_exported_rows(small_build_config
 def test_a_worker_that_cannot_start_fails_the_build(small_build_config, small_zod_tree, tmp_path):
     """An unreadable SAM checkpoint in --num-proc 2 workers is an error, not workers restarted forever."""
     from zod_sam_dataset.config import SamPredictorConfig
-    from zod_sam_dataset.predictors.checkpoints import CheckpointError
+    from zod_sam_dataset.errors import CheckpointError
 
     root, _ = small_zod_tree
     checkpoint = tmp_path / "sam_vit_b.pth"

@@ -15,7 +15,7 @@ def _user_error_classes() -> list[type[BaseException]]:
     from zod_sam_dataset.builders.work import BuildError
     from zod_sam_dataset.config import ConfigError
     from zod_sam_dataset.model_zoo.weights import WeightsError
-    from zod_sam_dataset.predictors.checkpoints import CheckpointError, CheckpointNotFoundError
+    from zod_sam_dataset.errors import CheckpointError, CheckpointNotFoundError
     from zod_sam_dataset.sources.frame import FrameError
     from zod_sam_dataset.sources.zod import SourceError
     from zod_sam_dataset.splits import FrameListError
@@ -30,10 +30,23 @@ def test_every_user_facing_error_is_a_zod_sam_error(error_class):
 
 def test_builtin_bases_are_kept_for_callers_that_catch_them():
     from zod_sam_dataset.config import ConfigError
-    from zod_sam_dataset.predictors.checkpoints import CheckpointNotFoundError
+    from zod_sam_dataset.errors import CheckpointNotFoundError
 
     assert issubclass(ConfigError, ValueError)
     assert issubclass(CheckpointNotFoundError, FileNotFoundError)
+
+
+def test_sam_and_training_checkpoints_raise_one_checkpoint_error_family(tmp_path):
+    """A missing SAM checkpoint and a training checkpoint without its sidecar are caught by one ``except``."""
+    from zod_sam_dataset.errors import CheckpointError, CheckpointNotFoundError
+    from zod_sam_dataset.predictors.checkpoints import load_sam
+    from zod_sam_dataset.training.checkpoints import read_sidecar
+
+    with pytest.raises(CheckpointNotFoundError, match="sam_vit_b.pth does not exist"):
+        load_sam(tmp_path / "sam_vit_b.pth", "vit_b")
+    (tmp_path / "epoch-0001.safetensors").write_bytes(b"")
+    with pytest.raises(CheckpointError, match="no sidecar epoch-0001.json"):
+        read_sidecar(tmp_path / "epoch-0001.safetensors")
 
 
 def _run_with_handler(monkeypatch, handler, argv=("verify", "somewhere")) -> int:

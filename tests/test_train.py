@@ -19,10 +19,10 @@ from torch.nn import functional as F
 
 from helpers import SMALL_CLFT, checkpoint_weights, log_without_times, rgb_run_config, small_train_config, train_quietly
 from zod_sam_dataset.config import ConfigError, parse_config
-from zod_sam_dataset.errors import ZodSamError
+from zod_sam_dataset.errors import CheckpointError, ZodSamError
 from zod_sam_dataset.model_zoo.variants import create_model
 from zod_sam_dataset.training.augment import augment_example, make_transform
-from zod_sam_dataset.training.checkpoints import CheckpointError, read_sidecar
+from zod_sam_dataset.training.checkpoints import read_sidecar
 from zod_sam_dataset.training.config import AugmentConfig, TrainConfig
 from zod_sam_dataset.training.loop import World, Trainer, train
 

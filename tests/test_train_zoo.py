@@ -12,9 +12,10 @@ from safetensors.torch import load_file
 
 from helpers import SMALL_CLFT, small_train_config, train_quietly
 from zod_sam_dataset.cli import main
+from zod_sam_dataset.errors import CheckpointError
 from zod_sam_dataset.model_zoo.user_registry import REGISTRY_ENV, read_registry
 from zod_sam_dataset.training.bundle import bundle_specialists
-from zod_sam_dataset.training.checkpoints import CheckpointError, read_sidecar
+from zod_sam_dataset.training.checkpoints import read_sidecar
 from zod_sam_dataset.training.registry import add_weights
 
 REPOSITORY = Path(__file__).resolve().parents[1]

@@ -24,7 +24,8 @@ from zod_sam_dataset.model_zoo.ensemble import SpecialistEnsemble, load_ensemble
 from zod_sam_dataset.model_zoo.errors import EnsembleBundleError, StateDictMismatchError
 from zod_sam_dataset.model_zoo.variants import create_model
 from zod_sam_dataset.model_zoo.weights import load_weights
-from zod_sam_dataset.predictors.checkpoints import CheckpointError, load_sam
+from zod_sam_dataset.errors import CheckpointError
+from zod_sam_dataset.predictors.checkpoints import load_sam
 
 pytestmark = [  # torch's own notes on the damaged files this module makes
     pytest.mark.filterwarnings("ignore:Detected pickle protocol"),

@@ -4,7 +4,7 @@ Backends ``sam`` (Segment Anything), ``hq_sam`` (HQ-SAM), ``sam2`` (SAM 2), ``gr
 and ``box`` (the box itself), all behind :class:`MaskPredictor`; :func:`make_predictor` builds the one a
 config names. The three model backends share one batched flow (:class:`~.sam.SamMaskPredictor`).
 
-The model names (``SamMaskPredictor``, ``load_sam``, ``CheckpointError`` ...) are imported on first use,
+The model names (``SamMaskPredictor``, ``load_sam``, ``BackendNotInstalledError`` ...) are imported on first use,
 so that box and GrabCut builds (and their worker processes) never pay for importing torch and
 segment-anything; HQ-SAM's and SAM 2's packages are imported only when their backend is built.
 """
@@ -14,6 +14,7 @@ from __future__ import annotations
 import importlib
 
 from ..config import MODEL_BACKENDS, PredictorConfig
+from ..errors import CheckpointError, CheckpointNotFoundError
 from .base import FrameBatchingPredictor, MaskPrediction, MaskPredictor, WorkingFrame, to_working_frame
 from .box import BoxPredictor, box_masks
 from .grabcut import GrabCutPredictor
@@ -21,8 +22,6 @@ from .grabcut import GrabCutPredictor
 #: Names served lazily from the torch-backed modules: name -> submodule.
 _SAM_NAMES = {
     "SAM_BUILDERS": "checkpoints",
-    "CheckpointError": "checkpoints",
-    "CheckpointNotFoundError": "checkpoints",
     "BackendNotInstalledError": "checkpoints",
     "load_model": "checkpoints",
     "load_sam": "checkpoints",

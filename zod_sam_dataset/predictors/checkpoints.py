@@ -28,7 +28,7 @@ from segment_anything import sam_model_registry
 from segment_anything.modeling import Sam
 from torch import nn
 
-from ..errors import ZodSamError
+from ..errors import CheckpointError, CheckpointNotFoundError, ZodSamError
 from ..hashing import sha256_file
 from ..model_zoo.state_dicts import diff_state_dicts, is_tensor_mapping
 
@@ -65,14 +65,6 @@ BACKEND_PACKAGES: Mapping[str, BackendPackage] = {
         "SAM 2", "sam2", 'SAM2_BUILD_CUDA=0 pip install "zod-sam-dataset[sam2]"', f"{__package__}.sam2:SAM2_BUILDERS"
     ),
 }
-
-
-class CheckpointError(ZodSamError, ValueError):
-    """A checkpoint is unusable: corrupt, of another backend or model size, or failing its sha256 check."""
-
-
-class CheckpointNotFoundError(CheckpointError, FileNotFoundError):
-    """No checkpoint file was given, or the file does not exist."""
 
 
 class BackendNotInstalledError(ZodSamError, ImportError):

@@ -10,10 +10,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from ..errors import CheckpointError
 from ..model_zoo.ensemble import ENSEMBLE_MEMBERS, SpecialistEnsemble, save_ensemble_bundle
 from ..model_zoo.variants import create_model
 from ..model_zoo.weights import load_checked_state_dict
-from .checkpoints import CheckpointError, load_checkpoint
+from .checkpoints import load_checkpoint
 
 
 def bundle_specialists(vehicle: str | os.PathLike, sign: str | os.PathLike, human: str | os.PathLike, output: str | os.PathLike) -> Path:

@@ -19,7 +19,7 @@ from safetensors.torch import save_file
 from torch import nn
 
 from .. import __version__
-from ..errors import ZodSamError
+from ..errors import CheckpointError
 from ..hashing import sha256_file
 from ..model_zoo.errors import StateDictMismatchError, WeightsError
 from ..model_zoo.variants import create_model
@@ -28,10 +28,6 @@ from .config import TrainConfig
 
 CHECKPOINT_FORMAT = "zod-sam-train-checkpoint/1"
 RESUME_FORMAT = "zod-sam-train-resume/1"
-
-
-class CheckpointError(ZodSamError, ValueError):
-    """A training checkpoint or run folder that cannot be used as asked; the message names the file."""
 
 
 def write_atomic_bytes(path: Path, data: bytes) -> None:

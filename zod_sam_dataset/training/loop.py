@@ -36,10 +36,10 @@ from torch.utils.data import DataLoader
 from .. import __version__
 from ..config import ConfigError, canonical_json
 from ..devices import check_device
+from ..errors import CheckpointError
 from ..evaluation import SegmentationEvaluator, predicted_classes
 from ..reading import manifest_sha256, normalise, open_split
 from .checkpoints import (
-    CheckpointError,
     build_run_model,
     initialise_from,
     load_resume_state,

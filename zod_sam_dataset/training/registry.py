@@ -12,11 +12,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from ..errors import CheckpointError
 from ..model_zoo.specialists import SPECIALISTS, specialist_group
 from ..model_zoo.user_registry import read_registry, registry_path, write_registry
 from ..model_zoo.weights import HubFile, Transforms, Weights, WeightsMeta, find_weights
 from ..records import read_record
-from .checkpoints import CheckpointError, load_checkpoint
+from .checkpoints import load_checkpoint
 
 
 def record_metrics(path: str | os.PathLike, weights_sha256: str) -> dict[str, float]:
