@@ -41,7 +41,8 @@ import torch
 
 from zod_sam_dataset.evaluation import SegmentationEvaluator
 from zod_sam_dataset.evaluation.predictions import prediction_path, write_prediction
-from zod_sam_dataset.evaluation.run import InputTransforms, EvalFrames, open_eval_split, score_model, score_predictions
+from zod_sam_dataset.evaluation.run import EvalFrames, open_eval_split, score_model, score_predictions
+from zod_sam_dataset.model_zoo.weights import Transforms
 
 
 def build(scratch: Path, frames: int, image_size: tuple[int, int]) -> Path:
@@ -103,7 +104,7 @@ def bare_forward(model, batches: list[torch.Tensor]) -> None:
             model(rgb=batch)
 
 
-def score_with_model(data, model, transforms: InputTransforms, batch_size: int) -> None:
+def score_with_model(data, model, transforms: Transforms, batch_size: int) -> None:
     evaluator = SegmentationEvaluator.from_preset("zod-baseline")
     score_model(data, model, evaluator, modalities=("rgb",), transforms=transforms, batch_size=batch_size)
 
@@ -130,7 +131,7 @@ def main() -> None:
         write_noisy_predictions(data, predictions, 4)
 
         model = ENTRY_POINTS["clft_tiny"](mode="rgb", img_size=args.model_size).eval()
-        transforms = InputTransforms.training_defaults(args.model_size)
+        transforms = Transforms.defaults(args.model_size)
         frames = EvalFrames(data, ["rgb"])
         indices = list(range(len(frames)))
         batches = [

@@ -135,15 +135,15 @@ def test_input_transforms_resize_then_normalise_like_the_reverse_order():
     import torch
     import torch.nn.functional as F
 
-    from zod_sam_dataset.evaluation.run import InputTransforms
+    from zod_sam_dataset.model_zoo.weights import Transforms
     from zod_sam_dataset.reading import normalise
 
-    transforms = InputTransforms.training_defaults(32)
+    transforms = Transforms.defaults(32)
     images = torch.randint(0, 256, (2, 3, 96, 96), dtype=torch.uint8)
-    expected = F.interpolate(normalise(images, transforms.rgb_mean, transforms.rgb_std), size=(32, 32), mode="bilinear")
+    expected = F.interpolate(normalise(images, transforms.mean, transforms.std), size=(32, 32), mode="bilinear")
     assert torch.allclose(transforms.prepare("rgb", images), expected, atol=1e-5)
     lidar = transforms.prepare("lidar", images)
-    assert lidar.shape == (2, 3, 32, 32) and torch.equal(lidar, normalise(images[:, :, ::3, ::3], transforms.lidar_mean, transforms.lidar_std))
+    assert lidar.shape == (2, 3, 32, 32) and torch.equal(lidar, normalise(images[:, :, ::3, ::3], *transforms.statistics("lidar")))
 
 
 def test_preset_of_another_dataset_and_missing_target_are_refused(built_zod_sam, cache):
@@ -178,15 +178,17 @@ def test_a_train_checkpoint_brings_its_mode_options_and_transforms(built_zod_sam
     import torch
 
     from zod_sam_dataset.evaluation import SegmentationEvaluator
-    from zod_sam_dataset.evaluation.run import EvaluationError, InputTransforms, build_record, score_model
+    from zod_sam_dataset.evaluation.run import build_record, score_model
+    from zod_sam_dataset.model_zoo.errors import ModelLoadError
     from zod_sam_dataset.model_zoo.hub import ENTRY_POINTS
+    from zod_sam_dataset.model_zoo.weights import Transforms
     from zod_sam_dataset.records import Source
     from zod_sam_dataset.training.checkpoints import save_checkpoint
 
     out, _ = built_zod_sam
     torch.manual_seed(3)
     model = ENTRY_POINTS["clft_tiny"](mode="rgb", num_classes=4, img_size=64).eval()
-    transforms = InputTransforms(64, (0.4, 0.4, 0.4), (0.2, 0.25, 0.3), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    transforms = Transforms(64, (0.4, 0.4, 0.4), (0.2, 0.25, 0.3), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
     stem = tmp_path / "epoch-3"
     save_checkpoint(model, stem, {
         "model": "clft_tiny", "mode": "rgb", "preset": "zod-baseline", "classes": ["background", "vehicle", "sign", "human"],
@@ -200,5 +202,5 @@ def test_a_train_checkpoint_brings_its_mode_options_and_transforms(built_zod_sam
     score_model(data, model, evaluator, modalities=("rgb",), transforms=transforms)
     direct = build_record(data, evaluator, Source(kind="model", name="clft_tiny"), device="cpu")
     assert record.groups == direct.groups and len(record.source.weights_sha256) == 64
-    with pytest.raises(EvaluationError, match="trained with mode 'rgb', not 'fusion'"):
+    with pytest.raises(ModelLoadError, match="trained with mode 'rgb', not 'fusion'"):
         _evaluate(out, cache, model="clft_tiny", weights=weights, mode="fusion")

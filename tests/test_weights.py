@@ -240,3 +240,39 @@ def test_resolution_of_names_paths_and_none(registered, tmp_path):
     with pytest.raises(ValueError, match="already registered"):
         register_weights("other", record)
 
+
+
+def _modules_after_import(*modules: str) -> set[str]:
+    """The modules a fresh interpreter holds after importing ``modules`` (nothing else imported first)."""
+    import json
+    import subprocess
+    import sys
+
+    code = f"import json, sys\nfor name in {list(modules)!r}: __import__(name)\nprint(json.dumps(sorted(sys.modules)))"
+    return set(json.loads(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout))
+
+
+def test_the_user_registry_and_sidecars_need_neither_torch_nor_the_weights_loader():
+    loaded = _modules_after_import("zod_sam_dataset.model_zoo.user_registry", "zod_sam_dataset.model_zoo.sidecars")
+    assert "zod_sam_dataset.model_zoo.weights_meta" in loaded
+    assert not loaded & {"torch", "zod_sam_dataset.model_zoo.weights"}
+
+
+def test_evaluation_and_model_loading_import_no_training_code():
+    loaded = _modules_after_import("zod_sam_dataset.evaluation.run", "zod_sam_dataset.model_zoo.loading", "zod_sam_dataset.benchmark")
+    assert not {name for name in loaded if name.startswith("zod_sam_dataset.training")}
+
+
+def test_transforms_round_trip_json_and_fill_lidar_defaults():
+    from zod_sam_dataset.model_zoo.weights_meta import DEFAULT_LIDAR_MEAN, DEFAULT_LIDAR_STD, Transforms
+    from zod_sam_dataset.training.config import TrainConfig
+
+    camera_only = Transforms(224, (0.5, 0.5, 0.5), (0.25, 0.25, 0.25))
+    assert camera_only.to_json() == {"size": 224, "mean": [0.5] * 3, "std": [0.25] * 3, "lidar_mean": None, "lidar_std": None}
+    assert Transforms.from_json(camera_only.to_json()) == camera_only
+    assert camera_only.statistics("lidar") == (DEFAULT_LIDAR_MEAN, DEFAULT_LIDAR_STD)
+    assert camera_only.statistics("rgb") == ((0.5, 0.5, 0.5), (0.25, 0.25, 0.25))
+    config = TrainConfig(model="clft_tiny", preset="zod-baseline")
+    assert config.input_transforms(96) == Transforms.defaults(96)
+    with pytest.raises(TypeError):
+        Transforms.from_json({"size": 8, "mean": [0.0] * 3, "std": [1.0] * 3, "scale": 2})

@@ -21,7 +21,7 @@ import torch
 
 from .devices import check_device
 from .errors import ZodSamError
-from .evaluation.run import load_zoo_model
+from .model_zoo.loading import load_zoo_model
 from .records import environment
 from .taxonomy import training_preset
 

@@ -199,7 +199,7 @@ def plan_model_push(
 def _sidecar_of(checkpoint: Path, sha256: str) -> list[PlannedFile]:
     """The checkpoint's sidecar as a planned file (none without one); PublishError when it describes other weights."""
     from .errors import CheckpointError
-    from .training.checkpoints import read_sidecar, sidecar_path
+    from .model_zoo.sidecars import read_sidecar, sidecar_path
 
     sidecar = sidecar_path(checkpoint)
     if not sidecar.exists():

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import os
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -34,13 +34,12 @@ from torch.utils.data import DataLoader, Dataset
 
 from ..devices import check_device
 from ..errors import ZodSamError
-from ..hashing import sha256_file
 from ..metrics import Protocol
+from ..model_zoo.weights_meta import Transforms
 from ..png import PngError, decode_png
-from ..reading import condition_names, manifest_sha256, normalise, open_split, with_torch_images
+from ..reading import condition_names, manifest_sha256, open_split, with_torch_images
 from ..records import DatasetRef, EvaluationRecord, FrameSelection, Source, environment
 from ..taxonomy import TrainingPreset
-from ..training.config import TrainConfig
 from .evaluator import BatchCounts, SegmentationEvaluator, predicted_classes
 from .predictions import check_complete, prediction_path, predictions_digest, read_prediction, write_prediction
 from .reference import FRAMES_SCORED, REFERENCE_BATCH_SIZE, published_test_lists, reference_frames
@@ -170,35 +169,6 @@ def score_predictions(
     return predictions_digest(digests)
 
 
-@dataclass(frozen=True)
-class InputTransforms:
-    """How a model's inputs are made from the uint8 images: square resize to ``size``, then
-    ``(x / 255 - mean) / std`` per channel (the weights' own, else the training defaults)."""
-
-    size: int
-    rgb_mean: tuple[float, float, float]
-    rgb_std: tuple[float, float, float]
-    lidar_mean: tuple[float, float, float]
-    lidar_std: tuple[float, float, float]
-
-    @classmethod
-    def training_defaults(cls, size: int) -> InputTransforms:
-        """The defaults of :class:`~zod_sam_dataset.training.config.TrainConfig` at ``size``."""
-        fields = TrainConfig.model_fields
-        return cls(size, *(fields[name].default for name in ("rgb_mean", "rgb_std", "lidar_mean", "lidar_std")))
-
-    def prepare(self, modality: str, images: torch.Tensor) -> torch.Tensor:
-        """uint8 (B, 3, H, W) -> float32 (B, 3, size, size), normalised (bilinear resize for the camera,
-        nearest for the LiDAR image, whose pixels are point values). Resized before normalising: both
-        are per-channel linear, so the order does not change the result, and fewer pixels are normalised."""
-        mean, std = (self.rgb_mean, self.rgb_std) if modality == "rgb" else (self.lidar_mean, self.lidar_std)
-        batch = images.float()
-        if batch.shape[-2:] != (self.size, self.size):
-            mode = "bilinear" if modality == "rgb" else "nearest"
-            batch = F.interpolate(batch, size=(self.size, self.size), mode=mode, **({"align_corners": False} if mode == "bilinear" else {}))
-        return normalise(batch, mean, std)
-
-
 class EvalFrames(Dataset):
     """Examples of a split as ``{"index", "label" (1, H, W) uint8, <modality>: (3, H, W) uint8}``;
     a ``DataLoader`` batch is read with one Arrow take (:class:`~zod_sam_dataset.reading.TorchRows`)
@@ -242,7 +212,7 @@ def score_model(
     evaluator: SegmentationEvaluator,
     *,
     modalities: Sequence[str],
-    transforms: InputTransforms,
+    transforms: Transforms,
     device: torch.device | str = "cpu",
     batch_size: int = 8,
     num_workers: int | None = None,
@@ -289,100 +259,6 @@ def score_model(
                 pending.append(writer.submit(_write_predictions, Path(save_to), frame_ids, prediction.cpu().numpy()))
         for future in pending:
             future.result()
-
-
-@dataclass(frozen=True)
-class ZooModel:
-    """A model-zoo model ready to score: the network, its inputs and transforms, its weights' identity."""
-
-    model: nn.Module
-    name: str
-    modalities: tuple[str, ...]
-    num_classes: int
-    transforms: InputTransforms
-    weights_sha256: str | None
-
-
-def _checkpoint_settings(path: Path, name: str, preset: TrainingPreset, mode: str | None) -> dict | None:
-    """What a ``zod-sam train`` checkpoint's sidecar fixes for evaluation (None without a sidecar):
-    ``mode``, constructor ``options``, :class:`InputTransforms` and the weights' sha256. Raises
-    :class:`EvaluationError` when the checkpoint is of another architecture, preset or mode."""
-    from ..training.checkpoints import read_sidecar, sidecar_path
-
-    if not sidecar_path(path).is_file():
-        return None
-    record = read_sidecar(path)
-    conflicts = [(what, asked, trained) for what, asked, trained in (
-        ("model", name, record["model"]), ("classes", list(preset.class_names), record["classes"]),
-        ("mode", mode or record["mode"], record["mode"]),
-    ) if asked != trained]
-    if conflicts:
-        what, asked, trained = conflicts[0]
-        raise EvaluationError(f"{path} was trained with {what} {trained!r}, not {asked!r}")
-    t = record["transforms"]
-    return {
-        "mode": record["mode"],
-        "options": dict(record["options"]),
-        "transforms": InputTransforms(t["size"], tuple(t["mean"]), tuple(t["std"]), tuple(t["lidar_mean"]), tuple(t["lidar_std"])),
-        "sha256": record["weights_sha256"],
-    }
-
-
-def load_zoo_model(
-    name: str, *, preset: TrainingPreset, image_size: int, weights: str | None = None, mode: str | None = None,
-    options: Mapping | None = None,
-) -> ZooModel:
-    """Build the model-zoo entry point ``name`` for ``preset``'s classes and load ``weights``.
-
-    Args:
-        name: an entry point of :data:`model_zoo.hub.ENTRY_POINTS` (e.g. "clft_hybrid", "clft_tiny", "ensemble").
-        preset: the evaluated preset; its class count must be the model's.
-        image_size: the split's label size (the CLFT input size unless the weights fix theirs).
-        weights: a registered weights name or a weights file (None: random initialisation). A
-            ``zod-sam train`` checkpoint (a ``.safetensors`` with its ``.json`` sidecar) brings its mode,
-            constructor options, input transforms and sha256 (checked on loading).
-        mode: "rgb", "lidar" or "fusion" (default: the weights', else "fusion").
-        options: more keyword arguments of the entry point (e.g. ``architecture="clft_tiny"`` for the ensemble).
-    """
-    from ..model_zoo import hub
-    from ..model_zoo.modes import modalities_of
-    from ..model_zoo.variants import get_variant
-    from ..model_zoo.weights import Weights, resolve_weights
-
-    entries = {n: e for n, e in hub.ENTRIES.items() if e.kind != "generic"}
-    if name not in entries:
-        raise EvaluationError(f"unknown model {name!r}; known: {', '.join(entries)}")
-    entry = entries[name]
-    resolved = resolve_weights(weights, model=hub.ENSEMBLE_GROUP if entry.kind == "ensemble" else name)
-    checkpoint = _checkpoint_settings(resolved, name, preset, mode) if isinstance(resolved, Path) and entry.kind == "model" else None
-    options = {"weights": weights, "mode": mode, **(options or {})}
-    if checkpoint is not None:
-        transforms = checkpoint["transforms"]
-        options.update(checkpoint["options"], mode=checkpoint["mode"], weights_sha256=checkpoint["sha256"])
-    elif isinstance(resolved, Weights):
-        meta = resolved.meta.transforms
-        defaults = InputTransforms.training_defaults(meta.size)
-        transforms = InputTransforms(meta.size, meta.mean, meta.std, meta.lidar_mean or defaults.lidar_mean,
-                                     meta.lidar_std or defaults.lidar_std)
-    else:
-        transforms = InputTransforms.training_defaults(image_size)
-    if get_variant(entry.architecture).family == "clft" and not (entry.kind == "ensemble" and weights is not None):
-        options.setdefault("img_size", transforms.size)
-    if entry.kind == "model" and not isinstance(resolved, Weights):
-        options["num_classes"] = len(preset.classes)
-    try:
-        model = hub.ENTRY_POINTS[name](**options)
-    except (TypeError, ValueError, KeyError) as error:
-        raise EvaluationError(f"cannot build {name} with weights={weights!r}, mode={options['mode']!r}: {error}") from None
-    first = model.vehicle if entry.kind == "ensemble" else model
-    classes = 4 if entry.kind == "ensemble" else first.num_classes
-    if classes != len(preset.classes):
-        raise EvaluationError(
-            f"{name} predicts {classes} classes but preset {preset.name!r} has {len(preset.classes)}"
-            + (f": evaluate it with --preset {entry.preset}" if entry.preset else "")
-        )
-    sha256 = resolved.sha256 if isinstance(resolved, Weights) else sha256_file(resolved) if resolved is not None else None
-    return ZooModel(model, name, modalities_of(first.mode), classes, transforms, sha256)
 
 
 def make_evaluator(preset: str | TrainingPreset, protocol: Protocol) -> SegmentationEvaluator:
@@ -439,6 +315,8 @@ def evaluate_split(
         digest = score_predictions(data, predictions, evaluator, progress=progress)
         source = Source(kind="predictions", name=Path(predictions).resolve().name, predictions_sha256=digest)
     else:
+        from ..model_zoo.loading import load_zoo_model
+
         zoo = load_zoo_model(model, preset=evaluator.preset, image_size=data.size[0], weights=weights, mode=mode)
         score_model(data, zoo.model, evaluator, modalities=zoo.modalities, transforms=zoo.transforms, device=device,
                     batch_size=batch_size, num_workers=num_workers, save_to=save_predictions, progress=progress)

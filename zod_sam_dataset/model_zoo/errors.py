@@ -13,6 +13,11 @@ class ModelArgumentError(ModelZooError, ValueError):
     """An argument of a model constructor is invalid (mode, class count, input size, options)."""
 
 
+class ModelLoadError(ModelZooError, ValueError):
+    """A model-zoo model that cannot be built as asked for scoring: an unknown entry point, weights trained
+    for another model, preset or mode, or a class count other than the preset's."""
+
+
 class UnknownModelError(ModelZooError, KeyError):
     """A name that is not a registered architecture, specialist preset or entry point."""
 

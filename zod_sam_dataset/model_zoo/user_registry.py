@@ -22,7 +22,8 @@ import os
 from dataclasses import asdict, fields
 from pathlib import Path
 
-from .weights import HubFile, Transforms, Weights, WeightsError, WeightsMeta
+from .errors import WeightsError
+from .weights_meta import HubFile, Transforms, Weights, WeightsMeta
 
 REGISTRY_FORMAT = "zod-sam-weights-registry/1"
 REGISTRY_ENV = "ZOD_SAM_WEIGHTS_REGISTRY"
@@ -39,7 +40,7 @@ def registry_path() -> Path:
 def weights_to_json(model: str, weights: Weights) -> dict:
     """One registry entry: ``model`` (the weights group) and the record's fields."""
     meta = {f.name: getattr(weights.meta, f.name) for f in fields(weights.meta)}
-    meta.update(classes=list(meta["classes"]), transforms=asdict(weights.meta.transforms), metrics=dict(weights.meta.metrics),
+    meta.update(classes=list(meta["classes"]), transforms=weights.meta.transforms.to_json(), metrics=dict(weights.meta.metrics),
                 options=dict(weights.meta.options))
     entry = {"model": model, "name": weights.name, "sha256": weights.sha256, "url": weights.url,
              "hf": asdict(weights.hf) if weights.hf else None, "meta": meta}
@@ -50,11 +51,10 @@ def weights_from_json(entry: dict, source: Path) -> tuple[str, Weights]:
     """(group, record) of one registry entry; WeightsError naming ``source`` when it is malformed."""
     try:
         meta = dict(entry["meta"])
-        transforms = {key: tuple(v) if isinstance(v, list) else v for key, v in meta.pop("transforms").items()}
         record = Weights(
             name=entry["name"],
             sha256=entry["sha256"],
-            meta=WeightsMeta(**{**meta, "classes": tuple(meta["classes"]), "transforms": Transforms(**transforms)}),
+            meta=WeightsMeta(**{**meta, "classes": tuple(meta["classes"]), "transforms": Transforms.from_json(meta["transforms"])}),
             url=entry.get("url"),
             hf=HubFile(**entry["hf"]) if entry.get("hf") else None,
         )

@@ -13,6 +13,10 @@ Nothing is downloaded unless a registered name is asked for. Sizes are checked b
 a safetensors file's header (names, shapes, dtypes) against the model, and a torch file's zip records
 must be stored uncompressed, as ``torch.save`` writes them (a deflated record expands up to ~1000x: a
 262 KB file held a 256 MB tensor).
+
+The records and the one input-transforms type (:class:`Weights`, :class:`WeightsMeta`, :class:`HubFile`,
+:class:`Transforms`) are defined in the leaf :mod:`.weights_meta`, which the user registry builds on too,
+and served from here. This module imports :mod:`.user_registry`, never the reverse.
 """
 
 from __future__ import annotations
@@ -21,12 +25,9 @@ import os
 import pickle
 import re
 import urllib.error
-import urllib.parse
 import zipfile
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 
 import torch
 from torch import nn
@@ -43,10 +44,11 @@ from .errors import (
     WeightsError,
 )
 from .state_dicts import TensorSpec, diff_state_dicts, is_tensor_mapping
+from .user_registry import find_user_weights
+from .weights_meta import HubFile, Transforms, Weights, WeightsMeta
 
 SAFETENSORS_SUFFIXES = (".safetensors",)
 TORCH_SUFFIXES = (".pth", ".pt", ".bin", ".ckpt")
-_SHA256 = re.compile(r"[0-9a-f]{64}")
 #: how torch's weights-only unpickler names a refused global in its message
 _REFUSED_GLOBAL = re.compile(r"(?:Unsupported global: GLOBAL |unsupported GLOBAL |but got <class ')([\w.]+)")
 #: safetensors dtype names (its format's table) -> torch dtypes; any other name stays a string, which no
@@ -55,77 +57,6 @@ _SAFETENSORS_DTYPES = {
     "BOOL": torch.bool, "U8": torch.uint8, "I8": torch.int8, "I16": torch.int16, "I32": torch.int32, "I64": torch.int64,
     "F16": torch.float16, "BF16": torch.bfloat16, "F32": torch.float32, "F64": torch.float64,
 }
-
-
-@dataclass(frozen=True)
-class HubFile:
-    """A file on the Hugging Face Hub, pinned to a revision (a commit hash or tag)."""
-
-    repo_id: str
-    filename: str
-    revision: str
-
-
-@dataclass(frozen=True)
-class Transforms:
-    """Input transforms the weights were trained with: square resize and per-channel normalisation."""
-
-    size: int
-    mean: tuple[float, float, float]
-    std: tuple[float, float, float]
-    lidar_mean: tuple[float, float, float] | None = None
-    lidar_std: tuple[float, float, float] | None = None
-
-
-@dataclass(frozen=True)
-class WeightsMeta:
-    """What a weights file holds and how it was made.
-
-    ``metrics`` maps a metric name (e.g. ``"test/day_fair/mIoU"``) to its measured value; it stays
-    empty until a measured evaluation exists. ``options`` are the architecture's constructor arguments
-    the weights were trained with beyond mode and classes (``img_size``, a CLFT ``encoder``...), JSON
-    values: :func:`.variants.create_model` builds the architecture with them (a CLFT without an
-    ``img_size`` option takes ``transforms.size``).
-    """
-
-    classes: tuple[str, ...]
-    mode: str
-    dataset: str
-    dataset_revision: str
-    license: str
-    transforms: Transforms
-    metrics: Mapping[str, float] = field(default_factory=dict)
-    options: Mapping[str, object] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "metrics", MappingProxyType(dict(self.metrics)))
-        if not isinstance(self.options, Mapping) or not all(isinstance(key, str) for key in self.options):
-            raise ModelArgumentError(f"weights options must map argument names to values, got {self.options!r}")
-        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
-
-
-@dataclass(frozen=True)
-class Weights:
-    """One published weights file: exactly one of ``url`` or ``hf``, its sha256 and its meta."""
-
-    name: str
-    sha256: str
-    meta: WeightsMeta
-    url: str | None = None
-    hf: HubFile | None = None
-
-    def __post_init__(self) -> None:
-        if (self.url is None) == (self.hf is None):
-            raise ModelArgumentError(f"weights {self.name!r}: give exactly one of url or hf")
-        if not _SHA256.fullmatch(self.sha256):
-            raise ModelArgumentError(f"weights {self.name!r}: sha256 must be 64 lower-case hex digits, got {self.sha256!r}")
-
-    @property
-    def filename(self) -> str:
-        """Base name of the file (its suffix selects the loader)."""
-        if self.hf is not None:
-            return Path(self.hf.filename).name
-        return Path(urllib.parse.urlparse(self.url).path).name
 
 
 #: model entry-point name -> weights name -> record. Every group is empty until weights are published.
@@ -172,8 +103,6 @@ def resolve_weights(weights: Weights | str | os.PathLike | None, *, model: str) 
     if weights is None or isinstance(weights, Weights):
         return weights
     if isinstance(weights, str):
-        from .user_registry import find_user_weights  # (it imports this module) entries of `zod-sam weights add`
-
         found = find_weights(weights) or find_user_weights(weights)
         if found is not None:
             owner, record = found

@@ -1,7 +1,8 @@
 """Training checkpoints: safetensors weights with a JSON sidecar, resume state, transfer initialisation.
 
 A checkpoint is ``<stem>.safetensors`` (the model's state dict, the file every ``weights=`` of the
-model zoo loads) and ``<stem>.json`` (:data:`CHECKPOINT_FORMAT`: model, mode, preset, classes,
+model zoo loads) and ``<stem>.json`` (the sidecar, read by :mod:`zod_sam_dataset.model_zoo.sidecars`;
+:data:`~zod_sam_dataset.model_zoo.sidecars.CHECKPOINT_FORMAT`: model, mode, preset, classes,
 constructor options, config, epoch, metrics, seed, dataset manifest hash, package version, the
 weights' sha256, input transforms). The resume state (``resume.pt``) holds what the safetensors file
 cannot: optimiser, scheduler and RNG states; it is read back with ``weights_only=True``.
@@ -22,11 +23,11 @@ from .. import __version__
 from ..errors import CheckpointError
 from ..hashing import sha256_file
 from ..model_zoo.errors import StateDictMismatchError, WeightsError
+from ..model_zoo.sidecars import CHECKPOINT_FORMAT, read_sidecar, sidecar_path
 from ..model_zoo.variants import create_model
 from ..model_zoo.weights import load_state_dict_file, torch_load_weights_only
 from .config import TrainConfig
 
-CHECKPOINT_FORMAT = "zod-sam-train-checkpoint/1"
 RESUME_FORMAT = "zod-sam-train-resume/1"
 
 
@@ -40,11 +41,6 @@ def write_atomic_bytes(path: Path, data: bytes) -> None:
 def write_json(path: Path, record: Mapping) -> None:
     """``record`` as indented, key-sorted JSON, atomically."""
     write_atomic_bytes(path, (json.dumps(record, indent=1, sort_keys=True) + "\n").encode("utf-8"))
-
-
-def sidecar_path(weights: str | os.PathLike) -> Path:
-    """The JSON sidecar beside a checkpoint's ``.safetensors`` file."""
-    return Path(weights).with_suffix(".json")
 
 
 def build_run_model(config: TrainConfig, options: Mapping, *, num_classes: int | None = None) -> nn.Module:
@@ -69,20 +65,6 @@ def save_checkpoint(model: nn.Module, stem: Path, record: Mapping) -> dict:
     sidecar = {**record, "format": CHECKPOINT_FORMAT, "package_version": __version__, "weights_sha256": sha256_file(weights)}
     write_json(sidecar_path(weights), sidecar)
     return sidecar
-
-
-def read_sidecar(weights: str | os.PathLike) -> dict:
-    """The sidecar record of a checkpoint; CheckpointError naming the file when it is missing or foreign."""
-    path = sidecar_path(weights)
-    try:
-        record = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise CheckpointError(f"{weights}: no sidecar {path.name} beside it (not a zod-sam train checkpoint?)") from None
-    except (OSError, json.JSONDecodeError) as error:
-        raise CheckpointError(f"{path}: unreadable checkpoint sidecar: {error}") from None
-    if not isinstance(record, dict) or record.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path} is not a zod-sam train checkpoint sidecar (format {CHECKPOINT_FORMAT})")
-    return record
 
 
 def load_checkpoint(weights: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:

@@ -14,6 +14,7 @@ from pydantic import Field, field_validator, model_validator
 
 from .. import taxonomy
 from ..config import StrictModel
+from ..model_zoo.weights_meta import DEFAULT_LIDAR_MEAN, DEFAULT_LIDAR_STD, DEFAULT_RGB_MEAN, DEFAULT_RGB_STD, Transforms
 
 #: Label columns trained on: ZOD-SAM's, then Iseauto-SAM's (its SAM-refined and its manual labels).
 Target = Literal["camera_label", "sam_label", "lidar_label", "refined_label", "manual_label"]
@@ -102,14 +103,14 @@ class TrainConfig(StrictModel):
     )
     augment: AugmentConfig = AugmentConfig()
     rgb_mean: tuple[float, float, float] = Field(
-        (0.325291, 0.325736, 0.331795), description="ZOD camera statistics of the authors' released configs"
+        DEFAULT_RGB_MEAN, description="ZOD camera statistics of the authors' released configs"
     )
-    rgb_std: tuple[float, float, float] = Field((0.168061, 0.179542, 0.204609))
+    rgb_std: tuple[float, float, float] = Field(DEFAULT_RGB_STD)
     lidar_mean: tuple[float, float, float] = Field(
-        (0.0, 0.0, 0.0), description="LiDAR image (x/255) statistics; (0, 1): x/255 as the reference's loader feeds it (its "
+        DEFAULT_LIDAR_MEAN, description="LiDAR image (x/255) statistics; (0, 1): x/255 as the reference's loader feeds it (its "
         "configs list lidar_mean/std that tools/dataset_png.py never applies)"
     )
-    lidar_std: tuple[float, float, float] = Field((1.0, 1.0, 1.0))
+    lidar_std: tuple[float, float, float] = Field(DEFAULT_LIDAR_STD)
     amp: bool = Field(True, description="bf16 autocast on CUDA (never on CPU)")
     keep_best: int = Field(3, ge=1, description="checkpoints kept, best validation mIoU first")
     patience: int | None = Field(
@@ -145,6 +146,10 @@ class TrainConfig(StrictModel):
     @property
     def training_preset(self) -> taxonomy.TrainingPreset:
         return taxonomy.training_preset(self.preset)
+
+    def input_transforms(self, size: int) -> Transforms:
+        """The run's input transforms at ``size`` (its label side), as each checkpoint's sidecar records them."""
+        return Transforms(size, self.rgb_mean, self.rgb_std, self.lidar_mean, self.lidar_std)
 
     @property
     def initial_lr(self) -> float:

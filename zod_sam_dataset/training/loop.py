@@ -162,6 +162,7 @@ class Trainer:
                         "geometry": config.geometry, "target": config.target}
         self.train_split = TrainingSplit(open_split(dataset_dir, config.geometry, config.train_split, cache_dir), config, augment=True)
         self.val_split = TrainingSplit(open_split(dataset_dir, config.geometry, config.val_split, cache_dir), config, augment=False)
+        self.transforms = config.input_transforms(self.train_split.size[0])
         self.sampler = EpochSampler(self.train_split, num_replicas=world.size, rank=world.rank, shuffle=True, seed=config.seed)
         per_process = config.batch_size // world.size
         workers = {"num_workers": num_workers, "persistent_workers": num_workers > 0}
@@ -267,9 +268,9 @@ class Trainer:
     # -- epochs -----------------------------------------------------------------------------------
 
     def _inputs(self, batch: dict) -> dict[str, torch.Tensor]:
-        config = self.config
-        stats = {"rgb": (config.rgb_mean, config.rgb_std), "lidar": (config.lidar_mean, config.lidar_std)}
-        return {name: normalise(batch[name].to(self.device, non_blocking=True), *stats[name]) for name in stats if name in batch}
+        transforms = self.transforms
+        return {name: normalise(batch[name].to(self.device, non_blocking=True), *transforms.statistics(name))
+                for name in ("rgb", "lidar") if name in batch}
 
     def _autocast(self):
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.device.type == "cuda" and self.config.amp)
@@ -332,8 +333,7 @@ class Trainer:
                 "classes": list(self.config.training_preset.class_names), "options": self.options,
                 "config": json.loads(canonical_json(self.config)), "epoch": self.epoch, "metrics": metrics,
                 "seed": self.config.seed, "dataset": self.dataset, "init": self.init_report,
-                "transforms": {"size": self.train_split.size[0], "mean": list(self.config.rgb_mean), "std": list(self.config.rgb_std),
-                               "lidar_mean": list(self.config.lidar_mean), "lidar_std": list(self.config.lidar_std)}}
+                "transforms": self.transforms.to_json()}
 
     def _keep_if_best(self, metrics: dict) -> None:
         """Save this epoch's checkpoint when it ranks among the best ``keep_best``; delete the one it displaces."""

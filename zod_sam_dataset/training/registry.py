@@ -63,7 +63,6 @@ def add_weights(
         raise CheckpointError("--hf-repo needs --revision (a commit hash): registry entries are pinned")
     preset = sidecar["preset"]
     group = specialist_group(preset, sidecar["model"]) if preset in SPECIALISTS else sidecar["model"]
-    transforms = sidecar["transforms"]
     metrics = record_metrics(record, sidecar["weights_sha256"]) if record else {
         key: value for key, value in sidecar["metrics"].items() if value is not None
     }
@@ -76,10 +75,7 @@ def add_weights(
             dataset=sidecar["dataset"]["path"],
             dataset_revision=sidecar["dataset"]["manifest_sha256"] or "unknown",
             license=license,
-            transforms=Transforms(
-                size=transforms["size"], mean=tuple(transforms["mean"]), std=tuple(transforms["std"]),
-                lidar_mean=tuple(transforms["lidar_mean"]), lidar_std=tuple(transforms["lidar_std"]),
-            ),
+            transforms=Transforms.from_json(sidecar["transforms"]),
             metrics=metrics,
             options=sidecar["options"],  # img_size, encoder...: create_model rebuilds the trained architecture
         ),
