@@ -3,6 +3,8 @@
 ``tests/`` is on the import path through pytest's ``pythonpath`` setting (pyproject.toml); conftest.py
 holds only fixtures and takes its constants from here. This module imports no torch at import time.
 
+- the repository checkout, when the tests run from it: :data:`CHECKOUT`, :data:`needs_checkout`,
+  :func:`require_checkout` (``.ci/run`` also runs a copy of tests/ outside it, against a wheel install);
 - the command line in a subprocess: :func:`cli_command`, :func:`cli`, :func:`one_error_line`;
 - snapshots of folders: :func:`tree_files`, :func:`dataset_files`, :func:`batch_records`,
   :func:`card_front_matter`;
@@ -20,9 +22,29 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
 from zod_sam_dataset.config import BoxPredictorConfig, GeometryConfig, GrabCutPredictorConfig, IseautoBuildConfig, ZodBuildConfig, ZodSourceConfig
+
+# -- the repository checkout --------------------------------------------------------------------
+
+#: The repository root above this tests/ folder. The library itself is imported from wherever Python
+#: finds it (the checkout, an editable or a wheel install); only the checkout's own files (hubconf.py,
+#: README.md, docs/, benchmarks/, pyproject.toml) are read from here.
+CHECKOUT = Path(__file__).resolve().parents[1]
+_IN_CHECKOUT = (CHECKOUT / "hubconf.py").is_file() and (CHECKOUT / "zod_sam_dataset" / "__init__.py").is_file()
+_NOT_IN_CHECKOUT = "tests a file of the repository checkout; these tests run from a copy of tests/ outside it"
+
+#: Mark of a test that reads a checkout file: skipped, with the reason, outside the checkout.
+needs_checkout = pytest.mark.skipif(not _IN_CHECKOUT, reason=_NOT_IN_CHECKOUT)
+
+
+def require_checkout() -> None:
+    """Skip the calling test module (call it before its module-level code reads checkout files) outside the checkout."""
+    if not _IN_CHECKOUT:
+        pytest.skip(_NOT_IN_CHECKOUT, allow_module_level=True)
+
 
 # -- the command line ----------------------------------------------------------------------------
 

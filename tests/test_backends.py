@@ -11,7 +11,6 @@ import importlib.util
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -20,7 +19,7 @@ import torch
 from pydantic import ValidationError
 
 from backend_fixtures import HQ_TEST_BUILDERS, build_tiny_hq_sam, build_tiny_sam2, sam2_test_builders, write_checkpoint
-from helpers import SMALL_BUILD_CONFIG, dataset_files
+from helpers import CHECKOUT, SMALL_BUILD_CONFIG, dataset_files, needs_checkout
 from sam_fixtures import TEST_BUILDERS, build_tiny_sam
 from zod_sam_dataset.builders.build import build_zod, merge_shards
 from zod_sam_dataset.builders.work import BuildError
@@ -342,12 +341,13 @@ def test_hq_sam_builds_are_identified_by_content_deterministic_and_refuse_to_mer
 
 
 def _label_quality_bench():
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    sys.path.insert(0, str(CHECKOUT / "benchmarks"))
     import bench_label_quality
 
     return bench_label_quality
 
 
+@needs_checkout  # the checkout's benchmarks/bench_label_quality.py
 def test_label_quality_bench_compares_predictors_side_by_side_with_their_checkpoints(tiny_as_vit_b, checkpoints, monkeypatch, capsys):
     bench = _label_quality_bench()
     argv = ["--frames", "2", "--width", "320", "--height", "180", "--predictor", "box"]

@@ -8,7 +8,10 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from helpers import CHECKOUT, require_checkout
+
+require_checkout()  # the docs and every tracked file of the repository
+REPO = CHECKOUT
 DOCS = REPO / "docs"
 
 #: ``docs/method.md section 7.1``, ``docs/method.md sections 7.6 and 8``, ``docs/format.md`` ("Versions").

@@ -6,13 +6,15 @@ import importlib
 import inspect
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import torch
 from safetensors.torch import save_file
 
-REPO = Path(__file__).resolve().parents[1]
+from helpers import CHECKOUT, require_checkout
+
+require_checkout()  # torch.hub loads the checkout's hubconf.py
+REPO = CHECKOUT
 TINY = {"img_size": 32, "encoder": {"embed_dim": 32, "depth": 4, "num_heads": 2, "hooks": [0, 1, 2, 3]}}
 
 

@@ -27,7 +27,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from safetensors.torch import load_file, save_file
 
-from helpers import SMALL_CLFT, cli, small_train_config, train_quietly
+from helpers import CHECKOUT, SMALL_CLFT, cli, needs_checkout, small_train_config, train_quietly
 from zod_sam_dataset.builders.dataset_info import LICENSE_REAL, LICENSE_SYNTHETIC
 from zod_sam_dataset.cli import main, make_parser
 from zod_sam_dataset.evaluation import SegmentationEvaluator
@@ -42,7 +42,7 @@ from zod_sam_dataset.sources.synthetic_iseauto import write_synthetic_iseauto
 from zod_sam_dataset.sources.synthetic_zod import write_synthetic_zod
 from zod_sam_dataset.splits import curated_frame_ids
 
-REPOSITORY = Path(__file__).resolve().parents[1]
+REPOSITORY = CHECKOUT
 
 
 def _error(done: subprocess.CompletedProcess) -> str:
@@ -189,6 +189,7 @@ def tiny_checkpoint(built_zod_sam, cache, tmp_path_factory) -> str:
     return summary["best"]["checkpoint"]
 
 
+@needs_checkout  # torch.hub loads the checkout's hubconf.py
 def test_the_printed_hub_hint_runs_as_printed(tiny_checkpoint, tmp_path, monkeypatch):
     registry = tmp_path / "registry.json"
     done = cli("weights", "add", tiny_checkpoint, "--name", "my-tiny", env={REGISTRY_ENV: str(registry)})
@@ -411,6 +412,7 @@ def test_two_processes_print_the_trained_line_once(built_zod_sam, cache, tmp_pat
 # -- 9. the hubconf docstring's calls run as written ------------------------------------------------
 
 
+@needs_checkout  # the checkout's hubconf.py
 def test_the_hubconf_docstring_calls_run_as_documented(tmp_path, monkeypatch, capsys):
     from zod_sam_dataset.model_zoo.hub import ENTRY_POINTS
 

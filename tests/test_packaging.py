@@ -5,13 +5,15 @@ from __future__ import annotations
 import ast
 import re
 import sys
-from pathlib import Path
 
 import pytest
 
-tomllib = pytest.importorskip("tomllib")  # Python 3.11+; the library itself supports 3.10
+from helpers import CHECKOUT, require_checkout
 
-ROOT = Path(__file__).resolve().parents[1]
+tomllib = pytest.importorskip("tomllib")  # Python 3.11+; the library itself supports 3.10
+require_checkout()  # pyproject.toml and the source tree it packages
+
+ROOT = CHECKOUT
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 #: Import names whose distribution is called otherwise.
 DISTRIBUTION_OF = {"PIL": "pillow", "cv2": "opencv-python-headless", "yaml": "pyyaml", "segment_anything": "segment-anything", "hydra": "hydra-core"}

@@ -6,9 +6,10 @@ import os
 import re
 import subprocess
 import sys
-from pathlib import Path
+from helpers import CHECKOUT, require_checkout
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+require_checkout()  # the checkout's README.md
+README = CHECKOUT / "README.md"
 #: README sections whose python blocks are run, in order, as one script.
 SECTIONS = ("Use the dataset",)
 

@@ -5,12 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import re
-from pathlib import Path
-
 import pytest
 import torch
 
-from helpers import SMALL_CLFT
+from helpers import CHECKOUT, SMALL_CLFT, needs_checkout
 from zod_sam_dataset.config import ConfigError
 from zod_sam_dataset.reading import open_split, with_torch_images
 from zod_sam_dataset.taxonomy import TRAINING_PRESETS, id2label
@@ -22,7 +20,7 @@ from zod_sam_dataset.training.data import TrainingSplit
 from zod_sam_dataset.training.loop import Trainer, World, train
 from zod_sam_dataset.training.recipes import RECIPES, recipe_config
 
-METHOD = Path(__file__).resolve().parents[1] / "docs" / "method.md"
+METHOD = CHECKOUT / "docs" / "method.md"
 
 
 def _table_after(marker: str) -> list[list[str]]:
@@ -42,6 +40,7 @@ def _documented(value) -> str:
     return value if isinstance(value, str) else json.dumps(value)
 
 
+@needs_checkout  # docs/method.md
 def test_the_recipe_table_of_the_docs_is_the_code():
     header, *rows = _table_after("#### Recipes")
     names = [cell.strip("`") for cell in header[1:-1]]
@@ -64,6 +63,7 @@ def _trainer_notation(preset) -> str:
                      for index, c in enumerate(preset.classes))
 
 
+@needs_checkout  # docs/method.md
 def test_the_preset_table_of_the_docs_is_the_code():
     _, *rows = _table_after("#### Presets and the authors' configs")
     documented = {row[0].strip("`"): row[-1] for row in rows}
@@ -161,6 +161,7 @@ def test_a_reference_recipe_trains_with_its_schedule_and_ignore_policy(built_zod
     assert sidecar["config"]["recipe"] == "reference:clft-zod" and sidecar["config"]["augment"]["crop_mode"] == "crop-then-resize"
 
 
+@needs_checkout  # docs/method.md
 def test_reference_recipes_cite_their_configs_in_the_docs():
     text = " ".join(METHOD.read_text(encoding="utf-8").split())
     for name, recipe in RECIPES.items():

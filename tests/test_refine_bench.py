@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import importlib.util
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -13,12 +12,15 @@ from zod_sam_dataset.predictors import BoxPredictor, SamMaskPredictor
 from zod_sam_dataset.sources.iseauto import IseautoSource
 from zod_sam_dataset.sources.synthetic_iseauto import write_synthetic_iseauto
 
+from helpers import CHECKOUT, require_checkout
 from sam_fixtures import build_tiny_sam
+
+require_checkout()  # the checkout's benchmarks/bench_refinement.py
 
 
 @pytest.fixture(scope="module")
 def bench():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_refinement.py"
+    path = CHECKOUT / "benchmarks" / "bench_refinement.py"
     spec = importlib.util.spec_from_file_location("bench_refinement", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module

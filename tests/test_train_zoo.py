@@ -4,13 +4,12 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 import torch
 from safetensors.torch import load_file
 
-from helpers import SMALL_CLFT, small_train_config, train_quietly
+from helpers import CHECKOUT, SMALL_CLFT, needs_checkout, small_train_config, train_quietly
 from zod_sam_dataset.cli import main
 from zod_sam_dataset.errors import CheckpointError
 from zod_sam_dataset.model_zoo.user_registry import REGISTRY_ENV, read_registry
@@ -18,7 +17,7 @@ from zod_sam_dataset.training.bundle import bundle_specialists
 from zod_sam_dataset.training.checkpoints import read_sidecar
 from zod_sam_dataset.training.registry import add_weights
 
-REPOSITORY = Path(__file__).resolve().parents[1]
+REPOSITORY = CHECKOUT
 pytestmark = pytest.mark.slow  # every test trains or needs the trained specialists
 
 
@@ -34,6 +33,7 @@ def specialists(built_zod_sam, hf_cache, rgb_run, tmp_path_factory) -> dict[str,
     return checkpoints
 
 
+@needs_checkout  # torch.hub loads the checkout's hubconf.py
 def test_bundle_loads_through_the_hub_and_equals_its_specialists(specialists, tmp_path):
     bundle = tmp_path / "ensemble.safetensors"
     assert main([
@@ -60,6 +60,7 @@ def test_bundle_refuses_wrong_presets(specialists, tmp_path):
     assert not (tmp_path / "x.safetensors").exists() and not (tmp_path / "y").exists()
 
 
+@needs_checkout  # torch.hub loads the checkout's hubconf.py
 def test_weights_add_then_hub_load_by_name(specialists, tmp_path, monkeypatch):
     registry = tmp_path / "registry.json"
     monkeypatch.setenv(REGISTRY_ENV, str(registry))
