@@ -46,8 +46,8 @@ def small_components(label: np.ndarray, min_pixels: int) -> np.ndarray:
         if not member.any():
             continue
         count, components = cv2.connectedComponents(member.view(np.uint8), connectivity=8)
-        # Areas from the class pixels only: ~15x faster than connectedComponentsWithStats, whose
-        # per-pixel counting over the mostly-zero map dominates at 1363x768.
+        # Areas from the class pixels only: faster than connectedComponentsWithStats, whose per-pixel
+        # counting over the mostly-zero map dominates at 1363x768 ("components", benchmarks/bench_choices.py).
         member_components = components[member]
         is_small = np.bincount(member_components, minlength=count) < min_pixels
         is_small[0] = False  # component 0 is everything that is not this class

@@ -175,7 +175,7 @@ def _affine_row(points: np.ndarray, row: np.ndarray) -> np.ndarray:
     """``points @ row[:3] + row[3]`` for (M, 3) points, as column multiply-adds.
 
     Not a BLAS call on purpose: OpenBLAS spreads a matrix-vector product over every core and spins its
-    threads, so two build processes doing this slowed each other 2.5x (benchmarks/bench_build.py).
+    threads, so two build processes doing this slowed each other down (benchmarks/bench_build.py).
     """
     return points[:, 0] * row[0] + points[:, 1] * row[1] + points[:, 2] * row[2] + row[3]
 

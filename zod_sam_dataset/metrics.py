@@ -114,7 +114,7 @@ def _folded_opencv(prediction: np.ndarray, truth: np.ndarray, rows: torch.Tensor
     Each pixel's code is ``row * C + prediction`` (``cv2.LUT`` then an add), plus a lane offset
     ``(x mod L) * (C + 2) * C`` by column x: neighbouring pixels of one value then land in L different
     bins, so that long runs (a label map's large regions) do not serialise the histogram's increments
-    (about 1.5x faster on such maps); the L sub-histograms are summed.
+    (``histogram_lanes`` in ``benchmarks/bench_choices.py``); the L sub-histograms are summed.
     """
     samples = 1 if prediction.ndim == 2 else prediction.shape[0]
     width = prediction.shape[-1]

@@ -47,8 +47,7 @@ class BatchCounts(NamedTuple):
 def predicted_classes(logits: torch.Tensor) -> torch.Tensor:
     """(B, C, H, W) class scores -> (B, H, W) int64 class indices, equal to ``logits.argmax(1)`` (the first
     maximum on ties) but computed as ``logits.max(1).indices``: on the CPU, torch's ``argmax`` over the
-    channels of an NCHW tensor is about 20x slower (torch 2.14, (8, 4, 384, 384) float32 on 2 cores:
-    384 ms vs 20 ms a batch)."""
+    channels of an NCHW tensor is slower (``argmax`` in ``benchmarks/bench_choices.py``)."""
     return logits.max(1).indices
 
 

@@ -68,7 +68,7 @@ class TensorSpec:
 
 #: In-place tensor operations that only set values (never a shape or dtype): weight initialisers are
 #: made of them (``nn.init``, timm's ``trunc_normal_``). On meta tensors, which hold no values, they are
-#: skipped; each otherwise costs milliseconds in torch's Python meta kernels (a 48-block ViT: 1.5 s).
+#: skipped; each otherwise runs torch's Python meta kernels (``meta_skeleton`` in ``benchmarks/bench_choices.py``).
 _VALUE_ONLY_INPLACE = frozenset(
     {"uniform_", "normal_", "erfinv_", "mul_", "add_", "sub_", "div_", "clamp_", "clamp_min_", "clamp_max_",
      "fill_", "zero_", "copy_", "exponential_", "bernoulli_", "random_", "log_normal_", "cauchy_", "geometric_"}
@@ -86,7 +86,8 @@ class _SkipValuesOnMeta(TorchFunctionMode):
 
 def build_skeleton(build: Callable[[], nn.Module]) -> nn.Module:
     """``build()`` on the meta device, its value initialisers skipped: the model's names, shapes and dtypes
-    without its memory. Tens of milliseconds to a few tenths, whatever size the arguments ask for."""
+    without its memory, in a time that hardly grows with the sizes the arguments ask for (``meta_skeleton``
+    in ``benchmarks/bench_choices.py``)."""
     with torch.device("meta"), _SkipValuesOnMeta():
         return build()
 

@@ -34,8 +34,8 @@ from ..triage.signals import STABILITY_OFFSET
 from .checkpoints import CheckpointNotFoundError, load_model
 from .fast_encoder import use_fast_attention
 
-#: Boxes per ``predict_torch`` call that measured fastest on a CPU (benchmarks/bench_sam_decoding.py:
-#: 75 boxes, chunks of 4 about 1.3x faster than the per-box loop; one call with all 75 about 2x slower).
+#: Boxes per ``predict_torch`` call that measured fastest on a CPU, against the per-box loop and one call
+#: with all boxes (``benchmarks/bench_sam_decoding.py``; its recorded results: benchmarks/README.md).
 CPU_BATCH_SIZE = 4
 #: Boxes per call on accelerators (docs/method.md section 4; not yet measured here).
 ACCELERATOR_BATCH_SIZE = 64
