@@ -40,10 +40,12 @@ _NOT_IN_CHECKOUT = "tests a file of the repository checkout; these tests run fro
 needs_checkout = pytest.mark.skipif(not _IN_CHECKOUT, reason=_NOT_IN_CHECKOUT)
 
 
-def require_checkout() -> None:
-    """Skip the calling test module (call it before its module-level code reads checkout files) outside the checkout."""
+def require_checkout(what: str) -> None:
+    """Skip the calling test module outside the checkout (call it before its module-level code reads
+    checkout files); ``what`` names the files it tests, for the skip reason."""
     if not _IN_CHECKOUT:
-        pytest.skip(_NOT_IN_CHECKOUT, allow_module_level=True)
+        pytest.skip(f"tests {what} of the repository checkout; these tests run from a copy of tests/ outside it",
+                    allow_module_level=True)
 
 
 # -- the command line ----------------------------------------------------------------------------

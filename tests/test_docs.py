@@ -10,7 +10,7 @@ import pytest
 
 from helpers import CHECKOUT, require_checkout
 
-require_checkout()  # the docs and every tracked file of the repository
+require_checkout("docs/ and the references in every tracked file")
 REPO = CHECKOUT
 DOCS = REPO / "docs"
 

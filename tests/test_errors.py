@@ -14,13 +14,14 @@ def _user_error_classes() -> list[type[BaseException]]:
     from zod_sam_dataset.builders.manifest import ManifestError
     from zod_sam_dataset.builders.work import BuildError
     from zod_sam_dataset.config import ConfigError
+    from zod_sam_dataset.model_zoo.errors import ModelLoadError
     from zod_sam_dataset.model_zoo.weights import WeightsError
     from zod_sam_dataset.errors import CheckpointError, CheckpointNotFoundError
     from zod_sam_dataset.sources.frame import FrameError
     from zod_sam_dataset.sources.zod import SourceError
     from zod_sam_dataset.splits import FrameListError
 
-    return [BuildError, ManifestError, ConfigError, WeightsError, CheckpointError, CheckpointNotFoundError, FrameError, SourceError, FrameListError, cli.UsageError]
+    return [BuildError, ManifestError, ConfigError, WeightsError, ModelLoadError, CheckpointError, CheckpointNotFoundError, FrameError, SourceError, FrameListError, cli.UsageError]
 
 
 @pytest.mark.parametrize("error_class", _user_error_classes(), ids=lambda c: c.__name__)

@@ -13,7 +13,7 @@ from safetensors.torch import save_file
 
 from helpers import CHECKOUT, require_checkout
 
-require_checkout()  # torch.hub loads the checkout's hubconf.py
+require_checkout("hubconf.py (torch.hub loads it)")
 REPO = CHECKOUT
 TINY = {"img_size": 32, "encoder": {"embed_dim": 32, "depth": 4, "num_heads": 2, "hooks": [0, 1, 2, 3]}}
 

@@ -11,7 +11,7 @@ import pytest
 from helpers import CHECKOUT, require_checkout
 
 tomllib = pytest.importorskip("tomllib")  # Python 3.11+; the library itself supports 3.10
-require_checkout()  # pyproject.toml and the source tree it packages
+require_checkout("pyproject.toml and the source tree it packages")
 
 ROOT = CHECKOUT
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())

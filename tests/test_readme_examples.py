@@ -8,7 +8,7 @@ import subprocess
 import sys
 from helpers import CHECKOUT, require_checkout
 
-require_checkout()  # the checkout's README.md
+require_checkout("README.md")
 README = CHECKOUT / "README.md"
 #: README sections whose python blocks are run, in order, as one script.
 SECTIONS = ("Use the dataset",)

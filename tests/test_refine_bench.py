@@ -15,7 +15,7 @@ from zod_sam_dataset.sources.synthetic_iseauto import write_synthetic_iseauto
 from helpers import CHECKOUT, require_checkout
 from sam_fixtures import build_tiny_sam
 
-require_checkout()  # the checkout's benchmarks/bench_refinement.py
+require_checkout("benchmarks/bench_refinement.py")
 
 
 @pytest.fixture(scope="module")
