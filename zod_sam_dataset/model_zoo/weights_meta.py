@@ -2,7 +2,7 @@
 type (:class:`Transforms`): plain frozen dataclasses, no torch at import.
 
 A leaf: :mod:`.weights` (the registry and loading) and :mod:`.user_registry` (the user's JSON file) both
-build on it, and :mod:`.weights` re-exports every name, so ``model_zoo.weights.Transforms`` is this class.
+build on it, and :mod:`.weights` re-exports its four classes, so ``model_zoo.weights.Transforms`` is this class.
 """
 
 from __future__ import annotations
