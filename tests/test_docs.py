@@ -8,7 +8,10 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from helpers import CHECKOUT, require_checkout
+
+require_checkout("docs/ and the references in every tracked file")
+REPO = CHECKOUT
 DOCS = REPO / "docs"
 
 #: ``docs/method.md section 7.1``, ``docs/method.md sections 7.6 and 8``, ``docs/format.md`` ("Versions").
