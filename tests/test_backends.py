@@ -11,7 +11,6 @@ import importlib.util
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -20,7 +19,7 @@ import torch
 from pydantic import ValidationError
 
 from backend_fixtures import HQ_TEST_BUILDERS, build_tiny_hq_sam, build_tiny_sam2, sam2_test_builders, write_checkpoint
-from helpers import SMALL_BUILD_CONFIG, dataset_files
+from helpers import CHECKOUT, SMALL_BUILD_CONFIG, dataset_files, needs_checkout
 from sam_fixtures import TEST_BUILDERS, build_tiny_sam
 from zod_sam_dataset.builders.build import build_zod, merge_shards
 from zod_sam_dataset.builders.work import BuildError
@@ -279,10 +278,11 @@ def test_each_backend_has_only_its_own_fields_and_sizes():
             predictor_config(**fields)
 
 
-def test_encoder_and_encoder_batch_are_part_of_the_identity_the_paths_are_not():
-    config = SamPredictorConfig(sam_checkpoint="/a/sam.pth", encoder="fast", encoder_batch=4)
-    assert identity_dict(config)["encoder"] == "fast" and identity_dict(config)["encoder_batch"] == 4
-    assert set(runtime_dict(config)) == {"sam_checkpoint", "sam_checkpoint_sha256", "device", "batch_size"}
+def test_encoder_batch_size_and_threads_are_part_of_the_identity_the_paths_are_not():
+    config = SamPredictorConfig(sam_checkpoint="/a/sam.pth", encoder="fast", encoder_batch=4, batch_size=8, threads=2)
+    identity = identity_dict(config)
+    assert (identity["encoder"], identity["encoder_batch"], identity["batch_size"], identity["threads"]) == ("fast", 4, 8, 2)
+    assert set(runtime_dict(config)) == {"sam_checkpoint", "sam_checkpoint_sha256", "device"}
 
 
 @pytest.mark.parametrize(
@@ -342,12 +342,13 @@ def test_hq_sam_builds_are_identified_by_content_deterministic_and_refuse_to_mer
 
 
 def _label_quality_bench():
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    sys.path.insert(0, str(CHECKOUT / "benchmarks"))
     import bench_label_quality
 
     return bench_label_quality
 
 
+@needs_checkout  # the checkout's benchmarks/bench_label_quality.py
 def test_label_quality_bench_compares_predictors_side_by_side_with_their_checkpoints(tiny_as_vit_b, checkpoints, monkeypatch, capsys):
     bench = _label_quality_bench()
     argv = ["--frames", "2", "--width", "320", "--height", "180", "--predictor", "box"]

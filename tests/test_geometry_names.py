@@ -56,6 +56,6 @@ def test_the_default_names_are_defined_once():
             continue
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.Tuple) and {getattr(e, "value", None) for e in node.elts} == set(GEOMETRIES):
-                offenders.append(f"{path.relative_to(package)}:{node.lineno}")
+                offenders.append(path.relative_to(package).as_posix())
     # TrainConfig.geometry keeps its own Literal (a pydantic field type) until the training side takes it from here
-    assert sorted(offenders) == ["training/config.py:77"], offenders
+    assert offenders == ["training/config.py"], offenders

@@ -19,9 +19,7 @@ ROOT = PACKAGE.name
 #: modules; remove an entry when its import goes.
 KNOWN_PRIVATE: set[tuple[str, str, str]] = set()
 #: Import cycles, likewise.
-KNOWN_CYCLES: set[frozenset[str]] = {
-    frozenset({"zod_sam_dataset.model_zoo.user_registry", "zod_sam_dataset.model_zoo.weights"}),  # issue 19 item 3
-}
+KNOWN_CYCLES: set[frozenset[str]] = set()
 
 
 def _module_name(path: Path) -> str:

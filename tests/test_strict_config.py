@@ -58,15 +58,15 @@ split_fractions: [0.6, 0.2, 0.2]
 
 #: config_hash of build configs as the lax (pre-strict) parser gave them: the fingerprints of existing
 #: datasets, which strict parsing must not move.
-# SAM configs changed once on purpose: issue 21 added the identity fields encoder and encoder_batch; the ZOD
-# configs once more: issue 19 added their `dataset` field ("zod-sam", as Iseauto configs always had).
+# SAM configs changed on purpose: issue 21 added the identity fields encoder and encoder_batch, issue 23 threads;
+# the ZOD configs once more: issue 19 added their `dataset` field ("zod-sam", as Iseauto configs always had).
 PINNED_HASHES = {
-    "zod": "c87a1e777365f9b6f48716ee6d71976b7eecb8a999741f9b2dfee3a28a95c293",
+    "zod": "e566fcad781fad1a68dfbe6ceb26904f4e6c8cbcc620ccce5197dbbc49425474",
     "zod_grabcut": "86a96264886b2528a13e705a149ba36881bbad682246c9dc2875e7a771e74422",
     "zod_box": "fb270c21b91ef75ac7fad84041138e449d9402923cf1cef34dc1907061954869",
-    "iseauto": "183aeec239e360756506b368e297e082eb8ecc02167b0fd932276c2bfd068b98",
+    "iseauto": "5cdc0906b64e75322c93593c0dd809921b9470661a725f274c8c79a47056163e",
     "iseauto_grabcut": "3d6b84db1b994bb423391edf48b885993a9d732efb79330b4100232dc685084d",
-    "rich_yaml": "1613c43e6766c8d9a1af549e79e39364ce32c3ebf3f96d0712d40027df352a25",
+    "rich_yaml": "efcdaf26632d2ba7b0eef0e4b88f614dd8a1175462005043797a63825800a83d",
 }
 
 
