@@ -30,7 +30,7 @@ def test_building_the_parser_and_its_help_imports_no_torch():
 
 @pytest.mark.parametrize("argv", [["build", "zod", "OUT"], ["stats", "OUT"], ["eval", "--dataset", "D", "--model", "M", "--output", "R"]])
 def test_the_geometry_choices_are_the_pipeline_geometries(argv, capsys):
-    from zod_sam_dataset.pipeline import GEOMETRIES
+    from zod_sam_dataset.geometry_names import GEOMETRIES
 
     with pytest.raises(SystemExit):
         make_parser().parse_args([*argv, "--geometry", "frames-1024"])

@@ -58,14 +58,15 @@ split_fractions: [0.6, 0.2, 0.2]
 
 #: config_hash of build configs as the lax (pre-strict) parser gave them: the fingerprints of existing
 #: datasets, which strict parsing must not move.
-# SAM configs changed on purpose: issue 21 added the identity fields encoder and encoder_batch, issue 23 threads.
+# SAM configs changed on purpose: issue 21 added the identity fields encoder and encoder_batch, issue 23 threads;
+# the ZOD configs once more: issue 19 added their `dataset` field ("zod-sam", as Iseauto configs always had).
 PINNED_HASHES = {
-    "zod": "9862ca7d2eb6956907d014c5033f3efbf84229ba15681b7aa3d9cda3d8730494",
-    "zod_grabcut": "9f81f2f05984ef0cb06fbc559eba2095a148a65328a733eb12a1aee7ca026a45",
-    "zod_box": "e79a5c392abe4681d6c2ac9373f14f4b4c7ba89d4f2796e399f0b514defd733a",
+    "zod": "e566fcad781fad1a68dfbe6ceb26904f4e6c8cbcc620ccce5197dbbc49425474",
+    "zod_grabcut": "86a96264886b2528a13e705a149ba36881bbad682246c9dc2875e7a771e74422",
+    "zod_box": "fb270c21b91ef75ac7fad84041138e449d9402923cf1cef34dc1907061954869",
     "iseauto": "5cdc0906b64e75322c93593c0dd809921b9470661a725f274c8c79a47056163e",
     "iseauto_grabcut": "3d6b84db1b994bb423391edf48b885993a9d732efb79330b4100232dc685084d",
-    "rich_yaml": "e73d0e4a918daf3b12aae6529aeca679ecf4353777da204aa6704ea794566975",
+    "rich_yaml": "efcdaf26632d2ba7b0eef0e4b88f614dd8a1175462005043797a63825800a83d",
 }
 
 

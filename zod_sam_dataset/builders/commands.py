@@ -16,7 +16,7 @@ from pathlib import Path
 from ..argtypes import DeprecatedAlias, RenamedOption, positive_int, shard
 from ..config import BACKENDS, MODEL_BACKENDS, MODEL_SIZES, IseautoBuildConfig, ZodBuildConfig, parse_config, read_config_file
 from ..errors import UsageError
-from ..pipeline import GEOMETRIES
+from ..geometry_names import GEOMETRIES
 from ..splits import read_frame_list
 
 #: Skipped frames listed by a build's summary (the rest: in build_report.json).
@@ -271,35 +271,16 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_stats(args: argparse.Namespace) -> int:
-    from ..stats import format_table, quality_report
-    from .manifest import dump_json, write_atomic
-    from .table_one import measure_table_one
+    from ..atomic import write_atomic
+    from .manifest import dump_json
+    from .recipes import dataset_of
 
-    quality = None
-    if _dataset_of(Path(args.out)) == "iseauto-sam":
-        from .iseauto_sam import LABEL_COLUMNS, format_label_shares, measure_label_shares
-
-        table, label = measure_label_shares(Path(args.out), args.geometry), "/".join(LABEL_COLUMNS)
-        print(format_label_shares(table))
-    else:
-        table, label = measure_table_one(Path(args.out), args.geometry), "camera_label"
-        print(format_table(table))
-        quality, text = quality_report(Path(args.out), args.geometry)
-        print(text)
+    stats = dataset_of(Path(args.out)).stats(Path(args.out), args.geometry)  # the recipe of the manifest's dataset
+    print(stats.text)
     target = Path(args.json) if args.json else Path(args.out) / f"table_one.{args.geometry}.json"
-    write_atomic(target, dump_json({"geometry": args.geometry, "label": label, "rows": table, **({"quality": quality} if quality else {})}))
+    write_atomic(target, dump_json({"geometry": args.geometry, "label": stats.label, "rows": stats.rows, **stats.extra}))
     print(f"wrote {target}")
     return 0
-
-
-def _dataset_of(out: Path) -> str | None:
-    """The ``dataset`` its manifest names (``zod-sam``, ``iseauto-sam``), None without a readable manifest."""
-    import json
-
-    try:
-        return json.loads((out / "manifest.json").read_text(encoding="utf-8")).get("dataset")
-    except (OSError, ValueError, AttributeError):
-        return None
 
 
 def cmd_push(args: argparse.Namespace) -> int:

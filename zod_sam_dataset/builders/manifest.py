@@ -12,8 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import re
-import secrets
 from collections.abc import Mapping
 from pathlib import Path, PurePosixPath
 from typing import Annotated, Literal
@@ -21,9 +19,11 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .. import __version__
-from ..config import ConfigError, IseautoBuildConfig, ZodBuildConfig, _unique_keys, identity_dict, parse_config
+from ..atomic import write_atomic
+from ..config import BUILD_CONFIGS, ConfigError, identity_dict, parse_config, unique_keys
 from ..errors import ZodSamError
 from ..filetree import entry_kind, walk
+from ..geometry_names import GEOMETRY_NAME
 from ..hashing import sha256_file
 from ..version import installed_version
 
@@ -48,7 +48,7 @@ _DISTRIBUTIONS = {
 }
 
 
-def build_fingerprint(config: ZodBuildConfig, weights: Mapping[str, str] | None = None) -> str:
+def build_fingerprint(config: BaseModel, weights: Mapping[str, str] | None = None) -> str:
     """What decides a build's bytes, hashed: the builder's ``hash`` and the dataset version's build id.
 
     sha256 of the config without its run-time fields (:func:`..config.identity_dict`), the package
@@ -115,43 +115,6 @@ def dump_json(data: object) -> bytes:
     return (json.dumps(data, sort_keys=True, indent=2, ensure_ascii=False) + "\n").encode("utf-8")
 
 
-#: The temporary name of a file being written by :func:`write_atomic`: ``.<name>.<8 characters>.tmp``
-#: (8 of ``[a-z0-9_]``: the random part of ours and of the ``mkstemp`` names of zod-sam 0.3).
-TEMP_NAME = re.compile(r"\.(?P<name>.+)\.[a-z0-9_]{8}\.tmp")
-
-
-def temp_of(name: str) -> str | None:
-    """The file name a :func:`write_atomic` temporary name ``name`` stands for; None when it is not one."""
-    match = TEMP_NAME.fullmatch(name)
-    return match["name"] if match else None
-
-
-def write_atomic(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``.
-
-    The temporary file (:data:`TEMP_NAME`) is created exclusively, with the permissions of a new file
-    under the umask; a kill leaves it behind, and the builders remove it on their next run.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    while True:
-        tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-        try:
-            handle = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
-            break
-        except FileExistsError:
-            continue
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def hash_outputs(out: str | Path, relative_paths: list[str]) -> dict[str, str]:
     """sha256 of each output file (paths relative to ``out``, POSIX separators), sorted by path."""
     out = Path(out)
@@ -177,7 +140,7 @@ class ManifestModel(BaseModel):
     fingerprint: Sha256
     identity: Sha256 | None = None  # since 0.3.0
     config: dict
-    geometries: list[Literal["frames-768", "frames-384"]] = Field(min_length=1)
+    geometries: list[Annotated[str, Field(pattern=GEOMETRY_NAME.pattern)]] = Field(min_length=1)
     split_mode: Literal["curated", "stratified", "published", "sequence-disjoint"]
     synthetic: bool
     frames: FrameCounts
@@ -192,7 +155,7 @@ class ManifestModel(BaseModel):
 def load_json(path: Path) -> object:
     """The JSON document in the file ``path``; raises ValueError for malformed JSON or an object key given twice
     (``json`` would keep the last one silently), OSError when it cannot be read."""
-    return json.loads(path.read_text(encoding="utf-8"), object_pairs_hook=_unique_keys)
+    return json.loads(path.read_text(encoding="utf-8"), object_pairs_hook=unique_keys)
 
 
 def read_manifest(out: str | Path) -> ManifestModel:
@@ -234,14 +197,14 @@ def _unsafe_path(relative: str) -> bool:
 LISTED_FOLDERS = ("data", "figures")
 
 
-def verify(out: str | Path, zod_root: str | Path | None = None) -> list[str]:
+def verify(out: str | Path, root: str | Path | None = None) -> list[str]:
     """Check a built folder against its manifest; returns one line per problem (empty when it matches).
 
     Checks: every path stays inside the folder; every listed output is a regular file (not a symlink,
     FIFO, socket or device: none is read) and has its sha256; the card, the build report and a Parquet
     shard of every config are listed; nothing unlisted under ``data/`` or ``figures/`` but folders;
     the config is valid and, with the weights, gives the recorded fingerprint (for a folder built by
-    this package version: the fingerprint covers it). With ``zod_root``, every input is re-hashed too.
+    this package version: the fingerprint covers it). With the source tree ``root``, every input is re-hashed too.
     Raises :class:`ManifestError` when the manifest is missing or malformed (see :func:`read_manifest`).
     """
     out = Path(out)
@@ -259,8 +222,8 @@ def verify(out: str | Path, zod_root: str | Path | None = None) -> list[str]:
         else:
             problems.append(f"unlisted {kind} {relative}: not a regular file or folder (not read)")
     problems += _config_problems(manifest)
-    if zod_root is not None:
-        problems += compare_files(Path(zod_root), manifest.inputs, "input")
+    if root is not None:
+        problems += compare_files(Path(root), manifest.inputs, "input")
     return problems
 
 
@@ -283,8 +246,7 @@ def _config_problems(manifest: ManifestModel) -> list[str]:
     if manifest.versions.get("zod-sam-dataset") != __version__:
         return []  # another version's config fields and fingerprint cannot be recomputed here
     try:
-        cls = IseautoBuildConfig if manifest.dataset == "iseauto-sam" else ZodBuildConfig
-        config = parse_config(cls, manifest.config, origin="manifest.json config")
+        config = parse_config(BUILD_CONFIGS[manifest.dataset], manifest.config, origin="manifest.json config")
     except ConfigError as error:
         return [str(error)]
     if identity_dict(config) != manifest.config:

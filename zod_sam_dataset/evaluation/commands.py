@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from ..argtypes import DeprecatedAlias, non_negative_int, positive_int
-from ..pipeline import GEOMETRIES
+from ..geometry_names import GEOMETRIES
 
 #: The ``eval`` options passed on to :func:`~zod_sam_dataset.evaluation.run.evaluate_split` by name.
 _EVAL_OPTIONS = ("geometry", "split", "target", "preset", "protocol", "predictions", "model", "weights", "mode", "device",

@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from ..argtypes import DeprecatedAlias, non_negative_int, positive_int
-from ..pipeline import GEOMETRIES
+from ..geometry_names import GEOMETRIES
 
 #: Command-line flag -> TrainConfig field, for the flags that set a config field when given.
 _FIELD_FLAGS = {

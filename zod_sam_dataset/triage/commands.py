@@ -13,7 +13,7 @@ import json
 from ..argtypes import image_size, positive_int, unit_interval
 from ..config import BACKENDS
 from ..errors import UsageError
-from ..pipeline import GEOMETRIES
+from ..geometry_names import GEOMETRIES
 
 SPLITS = ("train", "validation", "test")
 
