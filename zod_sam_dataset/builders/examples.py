@@ -27,9 +27,10 @@ from .schema import CLASS_LABEL_COLUMNS, POINT_FIELDS
 
 _UNFILTERED = [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
 #: OpenCV ``imencode`` parameters of each image column. The camera image keeps libpng's adaptive row
-#: filters (photos need them) at level 3 (~4x faster than 6 for ~5 % more bytes). The LiDAR image
-#: (sparse) and the label maps (piecewise constant) are written unfiltered: there filters only cost
-#: time (2x slower to encode for about the same size); label maps at level 6, tiny either way.
+#: filters (photos need them) at level 3 (faster to encode than 6 for a few % more bytes). The LiDAR
+#: image (sparse) and the label maps (piecewise constant) are written unfiltered, which encodes faster;
+#: label maps at level 6, small either way. Times and bytes of each choice: ``png`` in
+#: ``benchmarks/bench_choices.py``.
 PNG_PHOTO = [cv2.IMWRITE_PNG_COMPRESSION, 3]
 PNG_PARAMS: dict[str, list[int]] = {
     "image": PNG_PHOTO,

@@ -274,7 +274,8 @@ def _limit_threads(threads: int, uses_torch: bool) -> None:
 
 
 #: Modules the forkserver imports once for all workers: the batch and shard code, ZOD-SAM's batch worker
-#: and the ZOD devkit (about 0.6 s to import). Not ``datasets``: workers do not need it.
+#: and the ZOD devkit (slow to import: ``zod_import`` in ``benchmarks/bench_choices.py``). Not ``datasets``:
+#: workers do not need it.
 WORKER_PRELOAD = (__name__, f"{__package__}.parquet", f"{__package__}.zod_worker", "zod")
 
 
