@@ -25,15 +25,13 @@ from typing import Any
 
 import cv2
 import numpy as np
-import pyarrow as pa
 
-from ..atomic import write_atomic
 from ..config import IseautoBuildConfig
 from ..geometry import output_size, resize_image, resize_label
 from ..geometry_names import GEOMETRIES, SHORT_SIDE, geometry_kind
 from ..hashing import sha256_file
 from ..lidar import ProjectedPoints, rasterise
-from ..predictors import MaskPredictor, make_predictor
+from ..predictors import MaskPredictor
 from ..refine import Refinement, refine_label
 from ..sources.frame import FrameError
 from ..sources.iseauto import IseautoFrame, IseautoSource, published_splits, sequence_disjoint_split
@@ -41,12 +39,12 @@ from ..sources.synthetic.marker import synthetic_inputs
 from ..taxonomy import ISEAUTO_CONDITIONS, ISEAUTO_LABEL_NAMES
 from .cache import cached_tree
 from .examples import PNG_PARAMS, png_bytes, read_in_groups
-from .figures import encode_png
 from .iseauto_card import refinement_summary, render_card
 from .iseauto_schema import LABEL_COLUMNS, iseauto_sam_features, label_info, rows_schema
 from .recipe import Assembled, DatasetRecipe, FramePlan, Sections, Stats
 from .run import run_build
-from .work import DEFAULT_BATCH_FRAMES, BuildError, BuildPlan, BuildWorkers, commit_batch, figure_name, relative_path
+from .work import DEFAULT_BATCH_FRAMES, BuildError, BuildPlan, BuildWorkers
+from .worker import BatchWorker
 
 #: Overlay colours (RGB) of the Iseauto ids 0 background, 1 vehicle, 2 human.
 ISEAUTO_COLOURS = np.array([(0, 0, 0), (255, 0, 0), (0, 255, 0)], dtype=np.uint8)
@@ -148,26 +146,19 @@ def label_pixels(label: np.ndarray) -> list[int]:
     return np.bincount(label.reshape(-1), minlength=len(ISEAUTO_LABEL_NAMES))[: len(ISEAUTO_LABEL_NAMES)].tolist()
 
 
-class IseautoBatchWorker:
-    """Processes batches of one Iseauto-SAM plan (as :class:`.zod_worker.ZodBatchWorker` does ZOD-SAM's)."""
+class IseautoBatchWorker(BatchWorker):
+    """Iseauto-SAM's batches: an :class:`IseautoSource`, the refinement of :func:`generate_frames`, the
+    before/after figure."""
 
-    def __init__(self, plan: BuildPlan, root: str | Path, work: str | Path, schema: pa.Schema, runtime: dict):
-        self.plan = plan
-        self.config = plan.run_config(runtime)
-        self.root = Path(root)
-        self.work = Path(work)
-        self.schema = schema
-        self.source = IseautoSource(self.root)
-        self.predictor = make_predictor(self.config.predictor)
+    def open_source(self) -> IseautoSource:
+        return IseautoSource(self.root)
 
-    def _record(self, outcome: IseautoOutcome) -> dict:
-        if outcome.error is not None:
-            file = relative_path(outcome.error.path, self.root)
-            return {"frame_id": outcome.frame_id, "status": "skipped", "reason": outcome.error.reason, "file": file}
+    def outcomes(self, batch: Sequence[str]) -> Iterator[IseautoOutcome]:
+        return generate_frames(self.source.read, batch, self.config, self.predictor, self.plan.geometries)
+
+    def built_record(self, outcome: IseautoOutcome) -> dict:
         frame, refinement = outcome.frame, outcome.refinement
         return {
-            "frame_id": outcome.frame_id,
-            "status": "built",
             "condition": frame.condition,
             "classes": sorted(int(c) for c in np.unique(refinement.label) if c),
             "label_pixels": {"manual": label_pixels(frame.annotation), "refined": label_pixels(refinement.label)},
@@ -176,20 +167,8 @@ class IseautoBatchWorker:
             "notes": [] if frame.lidar_error is None else [f"LiDAR columns empty: {frame.lidar_error}"],
         }
 
-    def run(self, batch: Sequence[str]) -> int:
-        """Process and commit one batch (Arrow file per geometry, then the record); returns its number of frames."""
-        rows: dict[str, list[dict]] = {g: [] for g in self.plan.geometries}
-        records = []
-        for outcome in generate_frames(self.source.read, batch, self.config, self.predictor, self.plan.geometries):
-            records.append(self._record(outcome))
-            if outcome.error is not None:
-                continue
-            for geometry, example in outcome.examples.items():
-                rows[geometry].append(example)
-            if outcome.frame_id in self.plan.figure_frames:
-                write_atomic(self.work / "figures" / figure_name(outcome.frame_id), encode_png(before_after_figure(outcome.frame, outcome.refinement)))
-        commit_batch(self.work, self.schema, batch, rows, records)
-        return len(batch)
+    def figure(self, outcome: IseautoOutcome) -> np.ndarray:
+        return before_after_figure(outcome.frame, outcome.refinement)
 
 
 # --- frames, splits, report ----------------------------------------------------------------------

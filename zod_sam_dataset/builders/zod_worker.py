@@ -6,74 +6,43 @@ for box and GrabCut builds, torch.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-import pyarrow as pa
+import numpy as np
 
-from ..atomic import write_atomic
 from ..config import ZodSourceConfig
 from ..hashing import sha256_file
-from ..predictors import make_predictor
 from ..sources.zod import ZodSource
 from ..stats import label_pixel_counts
-from .examples import class_ids_present, generate_frames
-from .figures import encode_png, pipeline_figure
-from .work import BuildPlan, commit_batch, figure_name, relative_path
+from .examples import FrameOutcome, class_ids_present, generate_frames
+from .figures import pipeline_figure
+from .worker import BatchWorker
 
 
-class ZodBatchWorker:
-    """Processes batches of one ZOD-SAM plan: owns a :class:`ZodSource` and its own predictor (one per process).
+class ZodBatchWorker(BatchWorker):
+    """ZOD-SAM's batches: a :class:`ZodSource`, the pipeline of :func:`.examples.generate_frames`, the
+    pipeline figure."""
 
-    ``schema``: the Arrow schema of the rows, ``runtime`` the run-time settings (see :class:`.work.BatchContext`).
-    """
+    def open_source(self) -> ZodSource:
+        return ZodSource(self.root, self.config.source, self.config.lidar)
 
-    def __init__(self, plan: BuildPlan, root: str | Path, work: str | Path, schema: pa.Schema, runtime: dict):
-        self.plan = plan
-        self.config = plan.run_config(runtime)
-        self.root = Path(root)
-        self.work = Path(work)
-        self.schema = schema
-        self.source = ZodSource(self.root, self.config.source, self.config.lidar)
-        self.predictor = make_predictor(self.config.predictor)
+    def outcomes(self, batch: Sequence[str]) -> Iterator[FrameOutcome]:
+        return generate_frames(self.source.read, batch, self.config, self.predictor, self.plan.geometries)
 
-    def run(self, batch: Sequence[str]) -> int:
-        """Process and commit one batch; returns its number of frames."""
-        rows: dict[str, list[dict]] = {g: [] for g in self.plan.geometries}  # unencoded examples
-        records = []
-        outcomes = generate_frames(self.source.read, batch, self.config, self.predictor, self.plan.geometries)
-        for outcome in outcomes:
-            if outcome.error is not None:
-                records.append(
-                    {
-                        "frame_id": outcome.frame_id,
-                        "status": "skipped",
-                        "reason": outcome.error.reason,
-                        "file": relative_path(outcome.error.path, self.root),
-                    }
-                )
-                continue
-            first = outcome.examples[self.plan.geometries[0]]
-            records.append(
-                {
-                    "frame_id": outcome.frame_id,
-                    "status": "built",
-                    "condition": first["condition"],
-                    "classes": class_ids_present(first),
-                    "camera_label_pixels": {
-                        g: label_pixel_counts(ex["camera_label"]).tolist() for g, ex in outcome.examples.items()
-                    },
-                    "inputs": {p: sha256_file(self.root / p) for p in sorted(set(outcome.frame.input_files))},
-                    "notes": list(outcome.frame.notes),
-                }
-            )
-            for geometry, example in outcome.examples.items():
-                rows[geometry].append(example)
-            if outcome.frame_id in self.plan.figure_frames:
-                figure = pipeline_figure(outcome.frame, outcome.annotation, first["sam_label"], self.config.prompts.class_map)
-                write_atomic(self.work / "figures" / figure_name(outcome.frame_id), encode_png(figure))
-        commit_batch(self.work, self.schema, batch, rows, records)
-        return len(batch)
+    def built_record(self, outcome: FrameOutcome) -> dict:
+        first = outcome.examples[self.plan.geometries[0]]
+        return {
+            "condition": first["condition"],
+            "classes": class_ids_present(first),
+            "camera_label_pixels": {g: label_pixel_counts(ex["camera_label"]).tolist() for g, ex in outcome.examples.items()},
+            "inputs": {p: sha256_file(self.root / p) for p in sorted(set(outcome.frame.input_files))},
+            "notes": list(outcome.frame.notes),
+        }
+
+    def figure(self, outcome: FrameOutcome) -> np.ndarray:
+        first = outcome.examples[self.plan.geometries[0]]
+        return pipeline_figure(outcome.frame, outcome.annotation, first["sam_label"], self.config.prompts.class_map)
 
 
 def list_frame_ids(zod_root: str, source: ZodSourceConfig) -> tuple[list[str], set[str]]:
