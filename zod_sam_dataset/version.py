@@ -2,9 +2,9 @@
 
 A built dataset's version is the package version that built it plus its build fingerprint (the sha256
 of what decides the output bytes, :func:`..builders.manifest.build_fingerprint`), written as a
-semantic-version build label ``0.3.0+1a2b3c4d5e6f`` (the first 12 hex digits of the fingerprint). Two
+semantic-version build label ``0.4.0+1a2b3c4d5e6f`` (the first 12 hex digits of the fingerprint). Two
 folders with the same label hold the same bytes; the label is the default Hub tag of ``zod-sam push``
-(``v0.3.0+1a2b3c4d5e6f``). See ``docs/format.md`` ("Versions").
+(``v0.4.0+1a2b3c4d5e6f``). See ``docs/format.md`` ("Versions").
 
 This module imports nothing heavy, so the CLI can answer ``--version`` at once.
 """
@@ -62,7 +62,7 @@ class DatasetVersion:
 
     @property
     def label(self) -> str:
-        """``<package>+<first 12 hex digits of the fingerprint>``, e.g. ``0.3.0+1a2b3c4d5e6f``."""
+        """``<package>+<first 12 hex digits of the fingerprint>``, e.g. ``0.4.0+1a2b3c4d5e6f``."""
         return f"{self.package}+{self.fingerprint[:FINGERPRINT_DIGITS]}"
 
     @property
