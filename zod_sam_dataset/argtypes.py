@@ -1,4 +1,4 @@
-"""``argparse`` type functions and option actions shared by the ``zod-sam`` commands (light: no imports).
+"""``argparse`` type functions and option actions shared by the ``zod-sam`` commands (light: no heavy imports).
 
 argparse reports a refusal as one ``zod-sam CMD: error: argument --FLAG: ...`` line (after the
 usage) with exit code 2, so the message here need not name the flag.
@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+
+from .geometry_names import GeometryError, check_geometry_name
 
 
 def _integer_at_least(text: str, low: int, what: str) -> int:
@@ -59,6 +61,19 @@ def unit_interval(text: str) -> float:
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
     return value
+
+
+def geometry_arg(text: str) -> str:
+    """A geometry name ``frames-<size>`` (:func:`.geometry_names.check_geometry_name`)."""
+    try:
+        return check_geometry_name(text)
+    except GeometryError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def geometry_arg_or_all(text: str) -> str:
+    """A geometry name (:func:`geometry_arg`) or ``all``."""
+    return text if text == "all" else geometry_arg(text)
 
 
 class DeprecatedAlias(argparse.Action):

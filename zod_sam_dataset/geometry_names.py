@@ -9,7 +9,10 @@ config (:func:`geometry_kind`). A leaf: imports nothing heavy, so the CLI may us
 
 from __future__ import annotations
 
+import json
 import re
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 from .errors import ZodSamError
 
@@ -73,3 +76,46 @@ def geometry_kind(name: str, geometry) -> str:
 def geometry_of_kind(geometries, kind: str, geometry) -> str | None:
     """The first of the names ``geometries`` that is of ``kind`` in ``geometry``; None when none is."""
     return next((g for g in geometries if geometry_kind(g, geometry) == kind), None)
+
+
+def folder_geometry(name: str, geometries: Sequence[str], sizes: Mapping[str, int] | None, where: str = "this dataset") -> str:
+    """Which of a built folder's geometries ``name`` asks for: ``name`` itself when the folder has it, else a
+    default name (:data:`GEOMETRIES`, the readers' defaults) stands for the folder's geometry of its kind.
+
+    Args:
+        geometries: the folder's geometry names (its manifest's ``geometries``).
+        sizes: its build config's ``geometry`` (``{"output_short_side": int, "square_size": int, ...}``),
+            None when unknown (then only the folder's own names resolve).
+        where: the folder, for the message.
+
+    Raises GeometryError (one line, listing the folder's names) for a name the folder lacks.
+    """
+    if name in geometries:
+        return name
+    if name in _DEFAULT_KINDS and sizes is not None:
+        real = geometry_names(_Sizes(sizes))[_DEFAULT_KINDS[name]]
+        if real in geometries:
+            return real
+    raise GeometryError(f"no geometry {name!r} in {where}; it has: {', '.join(geometries) or 'none'}")
+
+
+class _Sizes:
+    """A manifest's ``config.geometry`` mapping read as a :class:`..config.GeometryConfig` (its two sizes)."""
+
+    def __init__(self, sizes: Mapping[str, int]):
+        self.output_short_side = int(sizes["output_short_side"])
+        self.square_size = int(sizes["square_size"])
+
+
+def dataset_geometry(root: str | Path, name: str) -> str:
+    """:func:`folder_geometry` of the built folder ``root``, from its ``manifest.json``; ``name`` unchanged
+    when the folder has no readable manifest (the caller's own "no such data" check then speaks).
+    Raises GeometryError for a name the folder lacks."""
+    try:
+        manifest = json.loads((Path(root) / "manifest.json").read_text(encoding="utf-8"))
+        geometries = [str(g) for g in manifest["geometries"]]
+        sizes = manifest["config"]["geometry"]
+        sizes = sizes if isinstance(sizes, Mapping) and {"output_short_side", "square_size"} <= sizes.keys() else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return name
+    return folder_geometry(name, geometries, sizes, str(root))

@@ -33,6 +33,7 @@ import pyarrow.compute as pc
 import torch
 
 from .errors import ZodSamError
+from .geometry_names import dataset_geometry
 from .hashing import sha256_file
 from .png import decode_png
 
@@ -191,8 +192,12 @@ def manifest_sha256(dataset_dir: str | os.PathLike) -> str | None:
 
 
 def open_split(dataset_dir: str | os.PathLike, geometry: str, split: str, cache_dir: str | None = None) -> datasets.Dataset:
-    """The ``split`` of the ``geometry`` config of a built folder; DatasetFolderError if it has none."""
+    """The ``split`` of the ``geometry`` config of a built folder; DatasetFolderError if it has none.
+
+    A default name (``frames-384``, ``frames-768``) reads the folder's config of that kind
+    (:func:`.geometry_names.dataset_geometry`); GeometryError for a name the folder lacks."""
     root = Path(dataset_dir)
+    geometry = dataset_geometry(root, geometry)
     if not (root / "data" / geometry).is_dir():
         raise DatasetFolderError(f"{root} holds no {geometry} data (expected {root / 'data' / geometry}); is it a built dataset folder?")
     try:

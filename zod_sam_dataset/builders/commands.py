@@ -13,7 +13,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from ..argtypes import DeprecatedAlias, RenamedOption, positive_int, shard
+from ..argtypes import DeprecatedAlias, RenamedOption, geometry_arg, geometry_arg_or_all, positive_int, shard
 from ..config import BACKENDS, MODEL_BACKENDS, MODEL_SIZES, IseautoBuildConfig, ZodBuildConfig, parse_config, read_config_file
 from ..errors import UsageError
 from ..geometry_names import GEOMETRIES
@@ -51,8 +51,8 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
 
     stats = commands.add_parser("stats", help="the paper's Table I (ZOD-SAM) or the manual/refined label shares (Iseauto-SAM) of a built dataset")
     stats.add_argument("out", help="built dataset folder")
-    stats.add_argument("--geometry", choices=GEOMETRIES, default="frames-384", help="geometry to measure (default frames-384)")
-    stats.add_argument("--config", dest="geometry", choices=GEOMETRIES, default=argparse.SUPPRESS, help=argparse.SUPPRESS, action=DeprecatedAlias)
+    stats.add_argument("--geometry", type=geometry_arg, default="frames-384", help="geometry to measure, frames-<size> (default frames-384; frames-384 / frames-768 read the folder's square / short-side config, whatever its size)")
+    stats.add_argument("--config", dest="geometry", type=geometry_arg, default=argparse.SUPPRESS, help=argparse.SUPPRESS, action=DeprecatedAlias)
     stats.add_argument("--json", help="where to write the JSON (default OUT/table_one.<geometry>.json)")
     stats.set_defaults(handler=cmd_stats)
 
@@ -106,7 +106,10 @@ def _add_run_options(parser: argparse.ArgumentParser, config_class: str, root_op
         help=f"model size of the predictor ({sizes}; default vit_h, for sam2 sam2.1_hiera_large)",
     )
     parser.add_argument("--config", help=f"YAML/JSON {config_class} file")
-    parser.add_argument("--geometry", choices=(*GEOMETRIES, "all"), default="all", help="geometries to write (default all)")
+    parser.add_argument(
+        "--geometry", type=geometry_arg_or_all, default="all",
+        help="geometries to write: all (default), frames-768 (the short-side one) or frames-384 (the square one); each is named frames-<its size>",
+    )
     parser.add_argument("--num-proc", type=positive_int, default=1, help="worker processes, each with its own predictor")
     parser.add_argument("--shard", type=shard, help="I/N: build only shard I of N (combine with 'zod-sam merge')")
     parser.add_argument("--batch-frames", type=positive_int, help="frames per committed batch (resume unit; default 2)")
@@ -273,12 +276,14 @@ def cmd_verify(args: argparse.Namespace) -> int:
 def cmd_stats(args: argparse.Namespace) -> int:
     from ..atomic import write_atomic
     from .manifest import dump_json
+    from ..geometry_names import dataset_geometry
     from .recipes import dataset_of
 
-    stats = dataset_of(Path(args.out)).stats(Path(args.out), args.geometry)  # the recipe of the manifest's dataset
+    geometry = dataset_geometry(args.out, args.geometry)  # a default name: the folder's config of its kind
+    stats = dataset_of(Path(args.out)).stats(Path(args.out), geometry)  # the recipe of the manifest's dataset
     print(stats.text)
-    target = Path(args.json) if args.json else Path(args.out) / f"table_one.{args.geometry}.json"
-    write_atomic(target, dump_json({"geometry": args.geometry, "label": stats.label, "rows": stats.rows, **stats.extra}))
+    target = Path(args.json) if args.json else Path(args.out) / f"table_one.{geometry}.json"
+    write_atomic(target, dump_json({"geometry": geometry, "label": stats.label, "rows": stats.rows, **stats.extra}))
     print(f"wrote {target}")
     return 0
 

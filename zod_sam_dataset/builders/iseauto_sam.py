@@ -30,7 +30,7 @@ import pyarrow as pa
 from ..atomic import write_atomic
 from ..config import IseautoBuildConfig
 from ..geometry import output_size, resize_image, resize_label
-from ..geometry_names import GEOMETRIES, SHORT_SIDE, geometry_kind
+from ..geometry_names import GEOMETRIES, SHORT_SIDE, dataset_geometry, geometry_kind
 from ..hashing import sha256_file
 from ..lidar import ProjectedPoints, rasterise
 from ..predictors import MaskPredictor, make_predictor
@@ -320,14 +320,16 @@ def measure_label_shares(out: str | Path, geometry: str = "frames-384") -> dict[
     """Pixel shares (%) of background, vehicle and human in ``manual_label`` and ``refined_label`` per
     condition and ``all``, decoded from the built Parquet shards of ``geometry`` (row group by row group).
 
-    Raises FileNotFoundError when the geometry was not built, PngError / LabelMapError naming the shard
-    for an undecodable map or one with ids outside 0-2.
+    A default name reads the folder's config of its kind (:func:`..geometry_names.dataset_geometry`).
+    Raises FileNotFoundError when the geometry was not built, GeometryError for a name the folder's
+    manifest lacks, PngError / LabelMapError naming the shard for an undecodable map or one with ids outside 0-2.
     """
     import pyarrow.parquet as pq
 
     from ..png import PngError, decode_png
     from ..stats import LabelMapError
 
+    geometry = dataset_geometry(out, geometry)
     shards = sorted((Path(out) / "data" / geometry).glob("*.parquet"))
     if not shards:
         raise FileNotFoundError(f"{out} holds no built {geometry} config (no data/{geometry}/*.parquet)")

@@ -22,8 +22,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..atomic import write_atomic
-from ..config import MODEL_BACKENDS, runtime_dict, warn_if_costly
+from ..config import MODEL_BACKENDS, ConfigError, GeometryConfig, runtime_dict, warn_if_costly
 from ..devices import check_device
+from ..geometry_names import geometry_kind, geometry_names
 from .cache import SHA256_CACHE_NAME, cache_root
 from .folder import REPORT_NAME, assemble, collect_records
 from .lock import folder_lock
@@ -184,6 +185,19 @@ class RunOptions:
     progress: Callable[[int], Callable[[int], None]]
 
 
+def real_geometry_names(geometries: Sequence[str], geometry: GeometryConfig) -> tuple[str, ...]:
+    """The requested geometry names as the configs they name are called: ``frames-<its size>``
+    (:func:`..geometry_names.geometry_kind`: a default name stands for its kind), duplicates dropped.
+    Raises ConfigError when both sizes are equal (both configs would get one name)."""
+    if geometry.output_short_side == geometry.square_size:
+        raise ConfigError(
+            f"geometry.output_short_side and geometry.square_size are both {geometry.square_size}: the two configs would both be "
+            f"called frames-{geometry.square_size}; choose different sizes"
+        )
+    names = geometry_names(geometry)
+    return tuple(dict.fromkeys(names[geometry_kind(g, geometry)] for g in geometries))
+
+
 def run_build(
     recipe: DatasetRecipe,
     out: str | Path,
@@ -211,7 +225,7 @@ def run_build(
         config: the recipe's build config (:attr:`.recipe.DatasetRecipe.config_class`).
         frames: the frame selection the recipe's ``select_frames`` takes (ZOD: ``"curated"``, ids or
             None for every frame of the tree; Iseauto: ids or None).
-        geometries: configs to write.
+        geometries: configs to write, by real or default name (:func:`real_geometry_names`).
         synthetic: the tree is the embedded synthetic default (recorded in the card and license); a tree
             written by ``zod-sam synth`` is recognised by its marker (:mod:`..sources.synthetic.marker`).
         num_proc: worker processes, each with its own predictor.
@@ -224,6 +238,8 @@ def run_build(
             importing this module); None starts ``num_proc`` workers here.
 
     Raises:
+        ConfigError: ``geometry.output_short_side`` equal to ``geometry.square_size`` (one name for both).
+        GeometryError: a geometry name that is neither a real nor a default one.
         BuildError: a config of another dataset, bad or locked output folder, incompatible plan,
             frames not in the tree, bad shard spec.
         DeviceError: a ``predictor.device`` the machine lacks.
@@ -233,6 +249,7 @@ def run_build(
     out, root = Path(out), Path(root)
     if not isinstance(config, recipe.config_class):
         raise BuildError(f"{type(config).__name__} is not a {recipe.title} build config ({recipe.config_class.__name__}); nothing was built")
+    geometries = real_geometry_names(geometries, config.geometry)
     weights, worker_runtime, runtime_record = prepare_run(config, num_proc, shard)
     started_here = BuildWorkers(num_proc, uses_torch=config.predictor.backend in MODEL_BACKENDS) if workers is None else None
     with started_here or nullcontext(workers) as workers:  # workers come up while we plan

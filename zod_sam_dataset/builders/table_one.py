@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from ..geometry_names import SQUARE, geometry_of_kind
+from ..geometry_names import SQUARE, dataset_geometry, geometry_of_kind
 from ..stats import table_one
 from ..taxonomy import CONDITIONS
 from .work import BuildPlan
@@ -33,11 +33,14 @@ def table_one_of_records(built: Mapping[str, dict], geometry: str) -> dict[str, 
 def measure_table_one(out: str | Path, geometry: str = "frames-384") -> dict[str, dict]:
     """Table I measured from the built Parquet shards of ``geometry`` (decodes every ``camera_label``).
 
-    Streams row groups, so memory stays flat. Raises FileNotFoundError when the config was not built.
+    Streams row groups, so memory stays flat. A default name reads the folder's config of its kind
+    (:func:`..geometry_names.dataset_geometry`). Raises FileNotFoundError when the config was not built,
+    GeometryError for a name the folder's manifest lacks.
     """
     from ..png import PngError, decode_png
     from ..stats import LabelMapError, label_pixel_counts
 
+    geometry = dataset_geometry(out, geometry)
     shards = sorted((Path(out) / "data" / geometry).glob("*.parquet"))
     if not shards:
         raise FileNotFoundError(f"{out} holds no built {geometry} config (no data/{geometry}/*.parquet)")

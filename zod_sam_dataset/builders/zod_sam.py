@@ -19,6 +19,7 @@ import pyarrow.parquet as pq
 
 from .. import __version__
 from ..config import ZodBuildConfig, load_config
+from ..geometry_names import dataset_geometry
 from ..hashing import sha256_file
 from ..sources.synthetic.marker import synthetic_inputs
 from ..splits import SPLITS
@@ -57,7 +58,8 @@ class ZodSam(datasets.ArrowBasedBuilder):
     """ZOD-SAM built from a ZOD tree, as a ``datasets`` builder.
 
     Args (keyword-only, besides the ``datasets.DatasetBuilder`` ones: ``config_name`` ``frames-768``
-    (default) or ``frames-384``, ``cache_dir``, ...):
+    (default) or ``frames-384``, i.e. the built short-side or square config, whatever its size is
+    called (``frames-<size>``); ``cache_dir``, ...):
         zod_root: the ZOD tree (the folder with ``trainval-frames-<version>.json``).
         config: a :class:`ZodBuildConfig`, a YAML/JSON file of one (:func:`..config.load_config`), or
             None for the defaults.
@@ -109,7 +111,7 @@ class ZodSam(datasets.ArrowBasedBuilder):
 
     def _split_generators(self, dl_manager):
         build_zod(self.build_dir, self.build_config, zod_root=self.zod_root, frames=self.frames, num_proc=self.num_proc, resume=True)
-        folder = self.build_dir / "data" / self.config.name
+        folder = self.build_dir / "data" / dataset_geometry(self.build_dir, self.config.name)  # the built config of this kind
         shards = {split: sorted(str(p) for p in folder.glob(f"{split}-*.parquet")) for split in SPLITS}
         return [datasets.SplitGenerator(name=split, gen_kwargs={"files": files}) for split, files in shards.items() if files]
 

@@ -10,8 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..argtypes import DeprecatedAlias, non_negative_int, positive_int
-from ..geometry_names import GEOMETRIES
+from ..argtypes import DeprecatedAlias, geometry_arg, non_negative_int, positive_int
 
 #: The ``eval`` options passed on to :func:`~zod_sam_dataset.evaluation.run.evaluate_split` by name.
 _EVAL_OPTIONS = ("geometry", "split", "target", "preset", "protocol", "predictions", "model", "weights", "mode", "device",
@@ -22,8 +21,8 @@ def add_commands(commands: argparse._SubParsersAction) -> None:
     """Add ``eval`` and ``leaderboard`` to the ``zod-sam`` subcommands ``commands``."""
     evaluate = commands.add_parser("eval", help="score a model or a predictions folder on a built split (a result record)")
     evaluate.add_argument("--dataset", required=True, help="built dataset folder")
-    evaluate.add_argument("--geometry", choices=GEOMETRIES, default="frames-384", help="geometry to score (default frames-384)")
-    evaluate.add_argument("--config", dest="geometry", choices=GEOMETRIES, default=argparse.SUPPRESS, help=argparse.SUPPRESS,
+    evaluate.add_argument("--geometry", type=geometry_arg, default="frames-384", help="geometry to score, frames-<size> (default frames-384; frames-384 / frames-768 read the folder's square / short-side config, whatever its size)")
+    evaluate.add_argument("--config", dest="geometry", type=geometry_arg, default=argparse.SUPPRESS, help=argparse.SUPPRESS,
                           action=DeprecatedAlias)
     evaluate.add_argument("--split", default="test", help="split (default test)")
     evaluate.add_argument("--target", choices=("camera_label", "sam_label", "lidar_label", "refined_label", "manual_label"),

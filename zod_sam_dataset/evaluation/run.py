@@ -36,6 +36,7 @@ from ..builders.recipes import dataset_of
 from ..devices import check_device
 from ..deprecation import renamed_keywords
 from ..errors import ZodSamError
+from ..geometry_names import dataset_geometry
 from ..metrics import Protocol
 from ..model_zoo.weights_meta import Transforms
 from ..png import PngError, decode_png
@@ -102,6 +103,7 @@ def open_eval_split(
     ``config=`` is a deprecated spelling of ``geometry=``)."""
     if target not in TARGETS:
         raise EvaluationError(f"unknown target {target!r}; known: {', '.join(TARGETS)}")
+    geometry = dataset_geometry(path, geometry)  # a default name: the folder's config of its kind (recorded by its name)
     dataset = open_split(path, geometry, split, cache_dir=cache_dir)
     if not len(dataset):
         raise EvaluationError(f"{path} ({geometry}): split {split!r} has no frames")

@@ -9,8 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..argtypes import DeprecatedAlias, non_negative_int, positive_int
-from ..geometry_names import GEOMETRIES
+from ..argtypes import DeprecatedAlias, geometry_arg, non_negative_int, positive_int
 
 #: Command-line flag -> TrainConfig field, for the flags that set a config field when given.
 _FIELD_FLAGS = {
@@ -35,8 +34,8 @@ def add_train_options(parser: argparse.ArgumentParser) -> None:
     """The options of ``zod-sam train`` (flags override the fields of ``--recipe``)."""
     parser.add_argument("--model", help="architecture: clft_base, clft_hybrid (default), clft_large, clft_tiny, deeplabv3plus")
     parser.add_argument("--dataset", required=True, help="built dataset folder (zod-sam build ... OUT)")
-    parser.add_argument("--geometry", choices=GEOMETRIES, help="geometry to train on (default frames-384)")
-    parser.add_argument("--config", dest="geometry", choices=GEOMETRIES, default=argparse.SUPPRESS, help=argparse.SUPPRESS,
+    parser.add_argument("--geometry", type=geometry_arg, help="geometry to train on, frames-<size> (default frames-384; frames-384 / frames-768 read the folder's square / short-side config, whatever its size)")
+    parser.add_argument("--config", dest="geometry", type=geometry_arg, default=argparse.SUPPRESS, help=argparse.SUPPRESS,
                         action=DeprecatedAlias)
     parser.add_argument("--target", choices=("camera_label", "sam_label", "lidar_label", "refined_label", "manual_label"),
                         help="label column (default camera_label; Iseauto-SAM: refined_label or manual_label)")

@@ -14,6 +14,7 @@ from pydantic import Field, field_validator, model_validator
 
 from .. import taxonomy
 from ..config import StrictModel
+from ..geometry_names import GEOMETRY_NAME
 from ..model_zoo.weights_meta import DEFAULT_LIDAR_MEAN, DEFAULT_LIDAR_STD, DEFAULT_RGB_MEAN, DEFAULT_RGB_STD, Transforms
 
 #: Label columns trained on: ZOD-SAM's, then Iseauto-SAM's (its SAM-refined and its manual labels).
@@ -75,7 +76,10 @@ class TrainConfig(StrictModel):
         "ignore", description="dataset ignore pixels: excluded from the loss (ignore) or trained as background"
     )
     ignore_index: int = Field(255, ge=0, le=255, description="target value of excluded pixels")
-    geometry: Literal["frames-384", "frames-768"] = "frames-384"
+    geometry: str = Field(
+        "frames-384", pattern=f"^{GEOMETRY_NAME.pattern}$",
+        description="config trained on (frames-<size>; frames-384 / frames-768 read the folder's square / short-side config)",
+    )
     target: Target = Field("camera_label", description="label column trained on (the paper's tables: camera_label)")
     train_split: str = "train"
     val_split: str = "validation"

@@ -38,6 +38,7 @@ from ..config import ConfigError, canonical_json
 from ..devices import check_device
 from ..errors import CheckpointError
 from ..evaluation import SegmentationEvaluator, predicted_classes
+from ..geometry_names import dataset_geometry
 from ..reading import manifest_sha256, normalise, open_split
 from .checkpoints import (
     build_run_model,
@@ -158,10 +159,11 @@ class Trainer:
         self.config, self.output, self.world, self.device = config, output, world, device
         self.progress = progress and world.writes
         self.report = report if world.writes else (lambda message: None)
+        geometry = dataset_geometry(dataset_dir, config.geometry)  # a default name: the folder's config of its kind
         self.dataset = {"path": str(dataset_dir), "manifest_sha256": manifest_sha256(dataset_dir),
-                        "geometry": config.geometry, "target": config.target}
-        self.train_split = TrainingSplit(open_split(dataset_dir, config.geometry, config.train_split, cache_dir), config, augment=True)
-        self.val_split = TrainingSplit(open_split(dataset_dir, config.geometry, config.val_split, cache_dir), config, augment=False)
+                        "geometry": geometry, "target": config.target}
+        self.train_split = TrainingSplit(open_split(dataset_dir, geometry, config.train_split, cache_dir), config, augment=True)
+        self.val_split = TrainingSplit(open_split(dataset_dir, geometry, config.val_split, cache_dir), config, augment=False)
         self.transforms = config.input_transforms(self.train_split.size[0])
         self.sampler = EpochSampler(self.train_split, num_replicas=world.size, rank=world.rank, shuffle=True, seed=config.seed)
         per_process = config.batch_size // world.size

@@ -10,10 +10,9 @@ from __future__ import annotations
 import argparse
 import json
 
-from ..argtypes import image_size, positive_int, unit_interval
+from ..argtypes import geometry_arg, image_size, positive_int, unit_interval
 from ..config import BACKENDS
 from ..errors import UsageError
-from ..geometry_names import GEOMETRIES
 
 SPLITS = ("train", "validation", "test")
 
@@ -30,7 +29,7 @@ def _add_triage_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("out", nargs="?", help="built ZOD-SAM dataset folder (zod-sam build zod OUT); not with --calibrate")
     parser.add_argument("--output", required=True, help="review folder to write (review.json, accept.txt, reject.txt, index.html); "
                         "with --calibrate: the triage config file to write (.yaml)")
-    parser.add_argument("--geometry", choices=GEOMETRIES, default="frames-768", help="geometry whose rows are read (default frames-768)")
+    parser.add_argument("--geometry", type=geometry_arg, default="frames-768", help="geometry whose rows are read, frames-<size> (default frames-768; frames-384 / frames-768 read the folder's square / short-side config, whatever its size)")
     parser.add_argument("--split", action="append", choices=SPLITS, help="only this split (repeatable; default all)")
     parser.add_argument("--config", help="YAML/JSON TriageConfig file (weights, frame pooling, thresholds); default: the built-in one")
     decision = parser.add_mutually_exclusive_group()

@@ -22,7 +22,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from ..errors import ZodSamError
-from ..geometry_names import GEOMETRIES
+from ..geometry_names import dataset_geometry
 from ..splits import SPLITS
 from ..taxonomy import CONDITIONS, LABEL_NAMES
 from ..prompts import DROP_REASONS
@@ -75,10 +75,10 @@ def _manifest(root: Path) -> dict:
 
 
 def open_dataset(root: str | Path, geometry: str = "frames-768", splits: Sequence[str] | None = None) -> Dataset:
-    """Open ``root`` for triage; raises :class:`TriageError` naming what is wrong."""
+    """Open ``root`` for triage; raises :class:`TriageError` naming what is wrong, GeometryError for a
+    ``geometry`` the folder lacks (a default name reads the folder's config of that kind:
+    :func:`..geometry_names.dataset_geometry`)."""
     root = Path(root)
-    if geometry not in GEOMETRIES:
-        raise TriageError(f"unknown geometry {geometry!r}; known: {', '.join(GEOMETRIES)}")
     manifest = _manifest(root)
     if not isinstance(manifest, dict):
         raise TriageError(f"{root / 'manifest.json'}: not a zod-sam manifest")
@@ -90,7 +90,7 @@ def open_dataset(root: str | Path, geometry: str = "frames-768", splits: Sequenc
         backend = manifest["config"]["predictor"]["backend"]
     except (KeyError, TypeError):
         raise TriageError(f"{root / 'manifest.json'}: no config.predictor.backend: not a zod-sam build manifest") from None
-    return shards_dataset(root, geometry, str(backend), str(manifest.get("dataset_version", "")), splits)
+    return shards_dataset(root, dataset_geometry(root, geometry), str(backend), str(manifest.get("dataset_version", "")), splits)
 
 
 def shards_dataset(root: Path, geometry: str, backend: str, dataset_version: str = "", splits: Sequence[str] | None = None) -> Dataset:

@@ -16,6 +16,7 @@ import yaml
 from ..atomic import write_atomic
 from ..builders.manifest import dump_json
 from ..geometry import output_size
+from ..geometry_names import geometry_name
 from ..png import PngError, decode_png
 from .config import TriageConfig
 from .page import render_page, thumbnail
@@ -28,8 +29,9 @@ _THUMBNAIL_NAME = re.compile(r"[0-9]{6}\.jpg")
 
 
 def _check_camera_size(image_cell: dict, camera_size: tuple[int, int], geometry: str, short_side: int | None, frame_id: str) -> None:
-    """Refuse a ``camera_size`` whose frames-768 output size is not the row's (the boxes would be drawn off)."""
-    if geometry != "frames-768" or short_side is None:
+    """Refuse a ``camera_size`` whose short-side output size (``geometry`` ``frames-<short_side>``) is not
+    the row's (the boxes would be drawn off)."""
+    if short_side is None or geometry != geometry_name(short_side):
         return
     image = decode_png(image_cell and image_cell.get("bytes"))
     expected = output_size(*camera_size, short_side)
@@ -67,7 +69,7 @@ def triage_folder(
 
     def draw(frame_id: str, row: dict) -> None:
         if not written:
-            _check_camera_size(row["image"], camera_size, geometry, manifest_geometry, frame_id)
+            _check_camera_size(row["image"], camera_size, dataset.geometry, manifest_geometry, frame_id)
         try:
             data = thumbnail(row["image"], row["sam_label"])
         except PngError as error:
