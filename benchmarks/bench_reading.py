@@ -37,17 +37,18 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from zod_sam_dataset.collate import collate_rows
+from zod_sam_dataset.geometry_names import dataset_geometry
 from zod_sam_dataset.reading import png_to_tensor, with_torch_images
 
 IMAGES = ("image", "sam_label", "camera_label", "lidar_label", "lidar_image")
 SCALARS = ("frame_id", "condition", "time_of_day", "scraped_weather")
 
 
-def export_folder(out: Path, folder: Path) -> int:
-    """Write the frames-384 train rows of ``out`` as PNG + .npy files and ``index.json`` (the scalars); returns bytes written."""
+def export_folder(out: Path, geometry: str, folder: Path) -> int:
+    """Write the ``geometry`` train rows of ``out`` as PNG + .npy files and ``index.json`` (the scalars); returns bytes written."""
     folder.mkdir(parents=True)
     index = []
-    for shard in sorted((out / "data" / "frames-384").glob("train-*.parquet")):
+    for shard in sorted((out / "data" / geometry).glob("train-*.parquet")):
         for row in pq.read_table(shard).to_pylist():
             name = f"{len(index):06d}"
             index.append({c: row[c] for c in SCALARS})
@@ -106,11 +107,12 @@ def rows_per_second(dataset, epochs: int) -> tuple[float, float]:
 
 
 def reading(out: Path, scratch: Path, *, epochs: int, repeats: int) -> dict:
-    """Rows/s of each reader (module docstring) over the frames-384 train split of ``out``."""
+    """Rows/s of each reader (module docstring) over the square (frames-384) train split of ``out``."""
     import datasets
 
-    split = datasets.load_dataset(str(out), "frames-384", split="train", cache_dir=str(scratch / "hf"))
-    folder_bytes = export_folder(out, scratch / "folder")
+    geometry = dataset_geometry(out, "frames-384")  # the folder's square config, whatever its size
+    split = datasets.load_dataset(str(out), geometry, split="train", cache_dir=str(scratch / "hf"))
+    folder_bytes = export_folder(out, geometry, scratch / "folder")
     readers = {"parquet": with_torch_images(split), "png_npy_folder": PngNpyFolder(scratch / "folder")}
     for index in range(len(split)):
         ours, theirs = readers["parquet"][index], readers["png_npy_folder"][index]
@@ -127,7 +129,7 @@ def reading(out: Path, scratch: Path, *, epochs: int, repeats: int) -> dict:
     result = {
         "rows": len(split),
         "lidar_points_per_row_median": int(np.median(points)),
-        "bytes_parquet": sum(p.stat().st_size for p in (out / "data" / "frames-384").glob("train-*.parquet")),
+        "bytes_parquet": sum(p.stat().st_size for p in (out / "data" / geometry).glob("train-*.parquet")),
         "bytes_folder": folder_bytes,
     }
     for clock, rates in (("wall", wall), ("cpu", cpu)):

@@ -9,7 +9,8 @@ holds only fixtures and takes its constants from here. This module imports no to
 - snapshots of folders: :func:`tree_files`, :func:`dataset_files`, :func:`batch_records`,
   :func:`card_front_matter`;
 - the small synthetic trees and their build configs: :data:`SMALL_BUILD_CONFIG`, :func:`write_small_tree`
-  (ZOD); :func:`iseauto_config`, :func:`write_iseauto_tree` (Iseauto);
+  (ZOD); :func:`iseauto_config`, :func:`write_iseauto_tree` (Iseauto); their config names
+  :data:`SMALL_SHORT_SIDE`, :data:`SMALL_SQUARE`, :data:`ISEAUTO_SHORT_SIDE`, :data:`ISEAUTO_SQUARE`;
 - small training runs: :data:`SMALL_CLFT`, :func:`small_train_config`, :func:`rgb_run_config`, :func:`train_quietly`,
   :func:`checkpoint_weights`, :func:`log_without_times`.
 """
@@ -26,6 +27,7 @@ import pytest
 import yaml
 
 from zod_sam_dataset.config import BoxPredictorConfig, GeometryConfig, GrabCutPredictorConfig, IseautoBuildConfig, ZodBuildConfig, ZodSourceConfig
+from zod_sam_dataset.geometry_names import KINDS, geometry_names
 
 # -- the repository checkout --------------------------------------------------------------------
 
@@ -110,6 +112,8 @@ SMALL_BUILD_CONFIG = ZodBuildConfig(
     geometry=GeometryConfig(output_short_side=180, square_size=96),
 )
 SMALL_TREE_FRAMES = 6
+#: The names of the small ZOD builds' configs (``frames-<size>``): ``frames-180`` and ``frames-96``.
+SMALL_SHORT_SIDE, SMALL_SQUARE = (geometry_names(SMALL_BUILD_CONFIG.geometry)[kind] for kind in KINDS)
 
 
 def write_small_tree(root: Path, frames: int = SMALL_TREE_FRAMES, seed: int = 3) -> list[str]:
@@ -125,6 +129,8 @@ ISEAUTO_FRAMES = 12
 ISEAUTO_SEED = 5
 #: Iseauto outputs of a 48 px short side and 32x32 squares.
 ISEAUTO_GEOMETRY = GeometryConfig(output_short_side=48, square_size=32)
+#: The names of the small Iseauto builds' configs: ``frames-48`` and ``frames-32``.
+ISEAUTO_SHORT_SIDE, ISEAUTO_SQUARE = (geometry_names(ISEAUTO_GEOMETRY)[kind] for kind in KINDS)
 
 
 def write_iseauto_tree(root: Path, frames: int = ISEAUTO_FRAMES, seed: int = ISEAUTO_SEED, image_size: tuple[int, int] = ISEAUTO_SIZE) -> list[str]:

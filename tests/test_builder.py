@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from helpers import card_front_matter, dataset_files
+from helpers import SMALL_SHORT_SIDE, SMALL_SQUARE, card_front_matter, dataset_files
 from zod_sam_dataset.builders.build import build_zod, merge_shards
 from zod_sam_dataset.builders.table_one import measure_table_one
 from zod_sam_dataset.builders.parquet import ROW_GROUP_ROWS
@@ -34,16 +34,18 @@ def test_layout_card_and_manifest(built_zod_sam, small_zod_tree):
     _, ids = small_zod_tree
     files = dataset_files(out)
     assert report["planned"] == len(ids) and report["built"] + len(report["skipped"]) == len(ids)
-    for geometry in ("frames-768", "frames-384"):
+    for geometry in (SMALL_SHORT_SIDE, SMALL_SQUARE):  # named after the real sizes, 180 and 96
         for split, count in report["splits"].items():
             if count:
                 assert f"data/{geometry}/{split}-00000-of-00001.parquet" in files
     card = card_front_matter(out / "README.md")
     # the tree is written by the synthetic writer, whose marker the build recognises (tests/test_new_user.py)
     assert card["license"] == "mit" and "image-segmentation" in card["task_categories"]
-    assert {c["config_name"] for c in card["configs"]} == {"frames-768", "frames-384"}
+    assert {c["config_name"] for c in card["configs"]} == {SMALL_SHORT_SIDE, SMALL_SQUARE}
+    assert json.loads(files["manifest.json"])["geometries"] == [SMALL_SHORT_SIDE, SMALL_SQUARE]
+    assert "frames-384" not in files["README.md"].decode() and "frames-768" not in files["README.md"].decode()
     info = {i["config_name"]: i for i in card["dataset_info"]}
-    assert {s["name"]: s["num_examples"] for s in info["frames-384"]["splits"]} == {
+    assert {s["name"]: s["num_examples"] for s in info[SMALL_SQUARE]["splits"]} == {
         s: n for s, n in report["splits"].items() if n
     }
     manifest = json.loads(files["manifest.json"])
@@ -90,7 +92,7 @@ _CLEAN_LOAD = textwrap.dedent(
     import datasets
     out = sys.argv[1]
     result = {}
-    for name in ("frames-768", "frames-384"):
+    for name in ("frames-180", "frames-96"):
         ds = datasets.load_dataset(out, name)
         train = ds["train"]
         row = train[0]
@@ -114,7 +116,7 @@ def test_load_dataset_works_without_our_package(built_zod_sam, tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
     expected_splits = {s: n for s, n in report["splits"].items() if n}
-    for name, size in (("frames-768", [320, 180]), ("frames-384", [96, 96])):
+    for name, size in ((SMALL_SHORT_SIDE, [320, 180]), (SMALL_SQUARE, [96, 96])):
         assert result[name]["splits"] == expected_splits
         assert result[name]["image"] == size and result[name]["mode"] == "L"
         assert all(ids == sorted(ids) for ids in result[name]["ids"].values())
@@ -128,7 +130,7 @@ def test_examples_equal_the_pipeline_output(small_build_config, built_zod_sam, s
 
     out, _ = built_zod_sam
     root, _ = small_zod_tree
-    ds = datasets.load_dataset(str(out), "frames-384", cache_dir=str(out.parent / "hf-cache"))
+    ds = datasets.load_dataset(str(out), SMALL_SQUARE, cache_dir=str(out.parent / "hf-cache"))
     source = ZodSource(root, small_build_config.source, small_build_config.lidar)
     predictor = make_predictor(small_build_config.predictor)
     row = ds["train"][0]
@@ -199,7 +201,7 @@ def test_refuses_another_config_unless_overwrite(small_build_config, built_zod_s
     with pytest.raises(BuildError, match="already holds this build"):
         build_zod(target, small_build_config, zod_root=root)
     report = build_zod(target, other, zod_root=root, overwrite=True, geometries=("frames-384",))
-    assert not (target / "data" / "frames-768").exists()
+    assert not (target / "data" / SMALL_SHORT_SIDE).exists() and (target / "data" / SMALL_SQUARE).is_dir()
     assert json.loads((target / "manifest.json").read_text())["config"]["split_seed"] == 5
     assert report["built"] > 0
 
@@ -208,7 +210,7 @@ def test_verify_names_a_changed_file(built_zod_sam, tmp_path, small_zod_tree):
     out, _ = built_zod_sam
     target = tmp_path / "copy"
     shutil.copytree(out, target)
-    shard = next((target / "data" / "frames-384").glob("train-*.parquet"))
+    shard = next((target / "data" / SMALL_SQUARE).glob("train-*.parquet"))
     data = bytearray(shard.read_bytes())
     data[len(data) // 2] ^= 0xFF
     shard.write_bytes(bytes(data))
@@ -218,7 +220,7 @@ def test_verify_names_a_changed_file(built_zod_sam, tmp_path, small_zod_tree):
 
 def test_stats_from_parquet_equal_build_time_counts(built_zod_sam):
     out, report = built_zod_sam
-    measured = measure_table_one(out, "frames-384")
+    measured = measure_table_one(out, "frames-384")  # the default name: the folder's square config, frames-96
     assert measured == report["table_one"]["rows"]
     assert measured["all"]["frames"] == report["built"]
     assert sum(measured["all"]["pixels"].values()) == report["built"] * 96 * 96
@@ -242,7 +244,7 @@ def test_builder_from_plain_arguments_gives_the_exported_rows(small_build_config
 
     out, _ = built_zod_sam
     root, ids = small_zod_tree
-    exported = datasets.load_dataset(str(out), "frames-384", cache_dir=str(tmp_path / "exported"))
+    exported = datasets.load_dataset(str(out), SMALL_SQUARE, cache_dir=str(tmp_path / "exported"))
     builder = ZodSam(zod_root=root, config=small_build_config_file, frames=None, config_name="frames-384", cache_dir=str(tmp_path / "builder"))
     assert builder.fingerprint == json.loads((out / "manifest.json").read_text())["fingerprint"]
 
@@ -288,3 +290,25 @@ def test_a_missing_index_is_a_source_error_whatever_the_process_count(small_buil
     (tmp_path / "empty").mkdir()
     with pytest.raises(SourceError, match="trainval-frames-mini.json"):
         build_zod(tmp_path / "out", small_build_config, zod_root=tmp_path / "empty", frames=None, num_proc=num_proc)
+
+
+def test_equal_sizes_are_refused_before_anything_is_written(small_build_config, small_zod_tree, tmp_path):
+    from zod_sam_dataset.config import ConfigError, GeometryConfig
+
+    root, _ = small_zod_tree
+    equal = small_build_config.model_copy(update={"geometry": GeometryConfig(output_short_side=96, square_size=96)})
+    message = "geometry.output_short_side and geometry.square_size are both 96: the two configs would both be called frames-96; choose different sizes"
+    with pytest.raises(ConfigError, match=f"^{message}$"):
+        build_zod(tmp_path / "out", equal, zod_root=root, frames=None)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_geometry_is_requested_by_its_real_or_its_default_name(small_build_config):
+    from zod_sam_dataset.builders.run import real_geometry_names
+    from zod_sam_dataset.geometry_names import GeometryError
+
+    geometry = small_build_config.geometry
+    assert real_geometry_names(("frames-768", "frames-384"), geometry) == (SMALL_SHORT_SIDE, SMALL_SQUARE)
+    assert real_geometry_names(("frames-96", "frames-384"), geometry) == (SMALL_SQUARE,)
+    with pytest.raises(GeometryError, match="unknown geometry 'frames-500'"):
+        real_geometry_names(("frames-500",), geometry)

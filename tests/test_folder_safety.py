@@ -119,7 +119,7 @@ def test_iseauto_a_failed_overwrite_keeps_the_dataset(tmp_path):
 
     root = tmp_path / "tree"
     write_synthetic_iseauto(root, frames=2, seed=1, image_size=(64, 48))
-    config = IseautoBuildConfig(geometry=GeometryConfig(output_short_side=32, square_size=32), predictor=GrabCutPredictorConfig(working_long_side=64))
+    config = IseautoBuildConfig(geometry=GeometryConfig(output_short_side=48, square_size=32), predictor=GrabCutPredictorConfig(working_long_side=64))
     out = tmp_path / "out"
     build_iseauto(out, config, iseauto_root=root, synthetic=True, geometries=(GEOMETRY,))
     before = dataset_files(out)

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import argparse
 import ast
+import json
+import re
 from pathlib import Path
 
 import pytest
 
 import zod_sam_dataset
+from zod_sam_dataset.argtypes import geometry_arg, geometry_arg_or_all
 from zod_sam_dataset.config import GeometryConfig
 from zod_sam_dataset.geometry_names import (
     GEOMETRIES,
@@ -15,6 +19,8 @@ from zod_sam_dataset.geometry_names import (
     SQUARE,
     GeometryError,
     check_geometry_name,
+    dataset_geometry,
+    folder_geometry,
     geometry_kind,
     geometry_names,
     geometry_of_kind,
@@ -57,5 +63,36 @@ def test_the_default_names_are_defined_once():
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.Tuple) and {getattr(e, "value", None) for e in node.elts} == set(GEOMETRIES):
                 offenders.append(path.relative_to(package).as_posix())
-    # TrainConfig.geometry keeps its own Literal (a pydantic field type) until the training side takes it from here
-    assert offenders == ["training/config.py"], offenders
+    assert offenders == [], offenders
+
+
+SMALL_SIZES = {"output_short_side": 180, "square_size": 96}
+
+
+def test_a_default_name_reads_the_folders_config_of_its_kind():
+    built = ["frames-180", "frames-96"]
+    assert [folder_geometry(name, built, SMALL_SIZES) for name in ("frames-384", "frames-768", "frames-96", "frames-180")] == [
+        "frames-96", "frames-180", "frames-96", "frames-180"]
+    assert folder_geometry("frames-384", GEOMETRIES, {"output_short_side": 768, "square_size": 384}) == "frames-384"
+    with pytest.raises(GeometryError, match=r"^no geometry 'frames-768' in this dataset; it has: frames-96$"):
+        folder_geometry("frames-768", ["frames-96"], SMALL_SIZES)  # the short-side config was not built
+    with pytest.raises(GeometryError, match=r"^no geometry 'frames-500' in DIR; it has: frames-180, frames-96$"):
+        folder_geometry("frames-500", built, SMALL_SIZES, "DIR")
+    with pytest.raises(GeometryError, match="no geometry 'frames-384'"):
+        folder_geometry("frames-384", built, None)  # sizes unknown: only the folder's own names
+
+
+def test_dataset_geometry_reads_the_manifest(tmp_path):
+    assert dataset_geometry(tmp_path, "frames-384") == "frames-384"  # no manifest: the caller's own check speaks
+    (tmp_path / "manifest.json").write_text(json.dumps({"geometries": ["frames-180", "frames-96"], "config": {"geometry": SMALL_SIZES}}))
+    assert dataset_geometry(tmp_path, "frames-384") == "frames-96"
+    with pytest.raises(GeometryError, match=f"^no geometry 'frames-97' in {re.escape(str(tmp_path))}; it has: frames-180, frames-96$"):
+        dataset_geometry(tmp_path, "frames-97")
+
+
+def test_the_geometry_option_is_checked_by_pattern():
+    assert geometry_arg("frames-96") == "frames-96" and geometry_arg_or_all("all") == "all"
+    with pytest.raises(argparse.ArgumentTypeError, match=r"^'frames-07' is not a geometry name \(frames-<size>, e\.g\. frames-384\)$"):
+        geometry_arg("frames-07")
+    with pytest.raises(argparse.ArgumentTypeError):
+        geometry_arg_or_all("everything")
