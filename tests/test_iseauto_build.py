@@ -14,7 +14,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from helpers import ISEAUTO_FRAMES as FRAMES, ISEAUTO_SIZE as SIZE, dataset_files, iseauto_config
+from helpers import ISEAUTO_FRAMES as FRAMES, ISEAUTO_SHORT_SIDE, ISEAUTO_SQUARE, ISEAUTO_SIZE as SIZE, dataset_files, iseauto_config
 from zod_sam_dataset.builders.iseauto_sam import build_iseauto, camera_axes, geometry_size
 from zod_sam_dataset.builders.work import BuildError
 from zod_sam_dataset.config import BoxPredictorConfig
@@ -29,7 +29,7 @@ def test_columns_equal_the_refinement_of_each_frame(built_iseauto, iseauto_tree,
     root, ids = iseauto_tree
     assert report["built"] == FRAMES and report["skipped"] == [] and report["notes"] == {}
     source, predictor = IseautoSource(root), make_predictor(iseauto_config().predictor)
-    for geometry in ("frames-768", "frames-384"):
+    for geometry in (ISEAUTO_SHORT_SIDE, ISEAUTO_SQUARE):
         ds = datasets.load_dataset(str(out), geometry, cache_dir=hf_cache)
         assert sum(len(ds[s]) for s in ds) == FRAMES
         assert ds["train"].features["condition"].names == ["day_fair", "day_rain", "night_fair", "night_rain"]
@@ -56,7 +56,7 @@ def test_published_split_and_card(built_iseauto, iseauto_tree, hf_cache):
     out, report = built_iseauto
     _, ids = iseauto_tree
     published = published_splits()
-    ds = datasets.load_dataset(str(out), "frames-384", cache_dir=hf_cache)
+    ds = datasets.load_dataset(str(out), ISEAUTO_SQUARE, cache_dir=hf_cache)
     assert {row["frame_id"]: split for split in ds for row in ds[split]} == {f: published[f] for f in ids}
     assert report["splits"] == {"train": 4, "validation": 4, "test": 4}
     card = (out / "README.md").read_text()
@@ -72,7 +72,7 @@ def test_sequence_disjoint_split_is_seeded_and_keeps_recordings_together(iseauto
     root, ids = iseauto_tree
     config = iseauto_config(predictor=BoxPredictorConfig(), split="sequence-disjoint", split_seed=3)
     build_iseauto(tmp_path / "a", config, iseauto_root=root, geometries=("frames-384",))
-    ds = datasets.load_dataset(str(tmp_path / "a"), "frames-384", cache_dir=str(tmp_path / "hf"))
+    ds = datasets.load_dataset(str(tmp_path / "a"), ISEAUTO_SQUARE, cache_dir=str(tmp_path / "hf"))
     splits: dict[str, set] = {}
     for split in ds:
         for row in ds[split]:
@@ -148,7 +148,7 @@ def test_bad_frames_are_skipped_or_recorded(iseauto_tree, tmp_path):
     assert "unknown ids [9]" in skipped[unknown_ids]["reason"]
     assert set(report["notes"]) == {no_pickle, evil_pickle}
     assert "missing LiDAR pickle" in report["notes"][no_pickle][0] and "refused global" in report["notes"][evil_pickle][0]
-    table = pa.concat_tables(pq.read_table(p) for p in sorted((out / "data" / "frames-384").glob("*.parquet")))
+    table = pa.concat_tables(pq.read_table(p) for p in sorted((out / "data" / ISEAUTO_SQUARE).glob("*.parquet")))
     no_image, no_points = (table.column(c).is_null().to_pylist() for c in ("lidar_image", "lidar_points"))
     assert no_image == no_points
     assert {f for f, empty in zip(table.column("frame_id").to_pylist(), no_image) if empty} == {no_pickle, evil_pickle}
@@ -159,8 +159,8 @@ def test_label_shares_from_the_shards(built_iseauto, hf_cache):
     from zod_sam_dataset.builders.iseauto_sam import format_label_shares, measure_label_shares
 
     out, _ = built_iseauto
-    table = measure_label_shares(out, "frames-384")
-    ds = datasets.load_dataset(str(out), "frames-384", cache_dir=hf_cache)
+    table = measure_label_shares(out, "frames-384")  # the default name: the square config, frames-32
+    ds = datasets.load_dataset(str(out), ISEAUTO_SQUARE, cache_dir=hf_cache)
     refined = sum(np.bincount(np.asarray(row["refined_label"]).ravel(), minlength=3) for s in ds for row in ds[s])
     assert table["all"]["frames"] == FRAMES
     assert table["all"]["refined"]["human"] == pytest.approx(100 * refined[2] / refined.sum(), abs=1e-3)
@@ -184,7 +184,7 @@ def test_cli_build_iseauto_and_stats(iseauto_tree, tmp_path, capsys):
     assert manifest["config"]["refine"]["iterations"] == 2 and manifest["config"]["predictor"]["backend"] == "box"
     assert main(["stats", str(out), "--geometry", "frames-384"]) == 0
     assert "| all | 12 |" in capsys.readouterr().out
-    assert json.loads((out / "table_one.frames-384.json").read_text())["label"] == "manual_label/refined_label"
+    assert json.loads((out / f"table_one.{ISEAUTO_SQUARE}.json").read_text())["label"] == "manual_label/refined_label"
     frame_list = tmp_path / "frames.txt"
     frame_list.write_text("".join(f"{frame_path(f)}\n" for f in ids[:3]))
     assert main(["build", "iseauto", str(tmp_path / "three"), "--iseauto-root", str(root), "--frames", str(frame_list), "--predictor", "box",
@@ -233,7 +233,7 @@ def test_merge_and_verify(built_iseauto, iseauto_tree, tmp_path):
     assert main(["verify", str(tmp_path / "merged-cli"), "--iseauto-root", str(root)]) == 0
     damaged = tmp_path / "damaged"
     shutil.copytree(out, damaged)
-    shard = next((damaged / "data" / "frames-384").glob("*.parquet"))
+    shard = next((damaged / "data" / ISEAUTO_SQUARE).glob("*.parquet"))
     shard.write_bytes(shard.read_bytes()[:-10])
     assert [p for p in verify(damaged) if "changed output" in p] == [f"changed output {shard}: sha256 differs from the manifest"]
     manifest = json.loads((damaged / "manifest.json").read_text())

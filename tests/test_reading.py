@@ -11,6 +11,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
+from helpers import SMALL_SQUARE
 from zod_sam_dataset.reading import TorchRows, TorchStream, with_torch_images
 from zod_sam_dataset.taxonomy import CONDITIONS
 
@@ -27,7 +28,7 @@ def built_384(built_zod_sam, tmp_path_factory) -> tuple[str, str]:
 @pytest.fixture(scope="module")
 def split(built_384) -> datasets.Dataset:
     out, cache = built_384
-    return datasets.load_dataset(out, "frames-384", split="train", cache_dir=cache)
+    return datasets.load_dataset(out, SMALL_SQUARE, split="train", cache_dir=cache)
 
 
 def test_every_column_as_the_torch_format_gives_it(split):
@@ -75,7 +76,7 @@ def test_a_batch_read_at_once_equals_rows_read_one_by_one(split):
 
 def test_streaming_split_gives_the_same_rows(split, built_384):
     out, cache = built_384
-    stream = datasets.load_dataset(out, "frames-384", split="train", streaming=True, cache_dir=cache)
+    stream = datasets.load_dataset(out, SMALL_SQUARE, split="train", streaming=True, cache_dir=cache)
     columns = ["frame_id", "image", "lidar_points", "prompts", "condition"]
     streamed = with_torch_images(stream, columns)
     assert isinstance(streamed, TorchStream)
@@ -91,7 +92,7 @@ def test_streaming_split_gives_the_same_rows(split, built_384):
 
 def test_condition_is_a_class_label_for_stratified_splits(built_384):
     out, cache = built_384
-    ds = datasets.load_dataset(out, "frames-384", cache_dir=cache)
+    ds = datasets.load_dataset(out, SMALL_SQUARE, cache_dir=cache)
     feature = ds["train"].features["condition"]
     assert isinstance(feature, datasets.ClassLabel) and feature.names == list(CONDITIONS)
     every = datasets.concatenate_datasets([ds[s].select_columns(["frame_id", "condition"]) for s in ds] * 4)
