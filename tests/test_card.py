@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
+from helpers import SMALL_SHORT_SIDE, SMALL_SQUARE
 from zod_sam_dataset.builders.card import CardFacts, render_card
 from zod_sam_dataset.builders.dataset_info import LICENSE_REAL, LICENSE_SYNTHETIC
 from zod_sam_dataset.citation import CITATION
@@ -48,7 +49,7 @@ def _card(small_build_config, *, synthetic: bool, split_mode: str, weights: dict
     config = small_build_config
     if weights:  # a SAM build
         config = parse_config(ZodBuildConfig, {**config.model_dump(mode="json"), "predictor": {"backend": "sam"}}, origin="test")
-    plan = make_plan(config, ["000001", "000002"], ("frames-768", "frames-384"), split_mode=split_mode, synthetic=synthetic)
+    plan = make_plan(config, ["000001", "000002"], (SMALL_SHORT_SIDE, SMALL_SQUARE), split_mode=split_mode, synthetic=synthetic)
     plan = replace(plan, weights=weights or {})
     counts = {"train": 1, "validation": 1, "test": 0}
     table = table_one([("day_fair", np.array([90, 2, 5, 1, 1, 1]))])
@@ -57,7 +58,7 @@ def _card(small_build_config, *, synthetic: bool, split_mode: str, weights: dict
         split_bytes={g: {"train": 10, "validation": 20} for g in plan.geometries},
         download_sizes=dict.fromkeys(plan.geometries, 7),
         table=table,
-        stats_config="frames-384",
+        stats_config=SMALL_SQUARE,
         version=DatasetVersion("0.3.0", plan.fingerprint),
         figures=["figures/000001.png"],
         built=2,
@@ -89,7 +90,7 @@ def test_the_card_yaml_names_the_label_ids_and_each_presets_remap(built_zod_sam)
     baseline = front["training_presets"]["zod-baseline"]
     assert baseline["classes"] == ["background", "vehicle", "sign", "human"]
     assert baseline["remap"] == {0: 0, 1: 255, 2: 1, 3: 2, 4: 3, 5: 3}
-    assert datasets.load_dataset_builder(str(out), "frames-384").info.features["condition"].names == front["conditions"]
+    assert datasets.load_dataset_builder(str(out), SMALL_SQUARE).info.features["condition"].names == front["conditions"]
 
 
 def test_bibtex_is_complete_and_balanced():

@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from helpers import batch_records, cli, dataset_files
+from helpers import SMALL_SHORT_SIDE, batch_records, cli, dataset_files
 from zod_sam_dataset.cli import main, make_parser
 
 
@@ -28,13 +28,17 @@ def test_building_the_parser_and_its_help_imports_no_torch():
     assert done.stdout.strip() == "False", done.stderr
 
 
-@pytest.mark.parametrize("argv", [["build", "zod", "OUT"], ["stats", "OUT"], ["eval", "--dataset", "D", "--model", "M", "--output", "R"]])
-def test_the_geometry_choices_are_the_pipeline_geometries(argv, capsys):
-    from zod_sam_dataset.geometry_names import GEOMETRIES
-
-    with pytest.raises(SystemExit):
-        make_parser().parse_args([*argv, "--geometry", "frames-1024"])
-    assert f"choose from {', '.join(map(repr, GEOMETRIES))}" in capsys.readouterr().err
+@pytest.mark.parametrize(
+    "argv", [["build", "zod", "OUT"], ["stats", "OUT"], ["eval", "--dataset", "D", "--model", "M", "--output", "R"], ["train", "--dataset", "D"], ["triage", "D", "--output", "R"]]
+)
+def test_the_geometry_option_takes_any_geometry_name(argv, capsys):
+    """Any ``frames-<N>`` parses (the folder decides whether it has it); anything else is one usage line."""
+    assert make_parser().parse_args([*argv, "--geometry", "frames-1024"]).geometry == "frames-1024"
+    with pytest.raises(SystemExit) as exit_info:
+        make_parser().parse_args([*argv, "--geometry", "frames-1024px"])
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert exit_info.value.code == 2
+    assert error.endswith("error: argument --geometry: 'frames-1024px' is not a geometry name (frames-<size>, e.g. frames-384)"), error
 
 
 @pytest.mark.parametrize(
@@ -138,7 +142,7 @@ def test_without_zod_root_builds_the_embedded_tree_with_grabcut(small_zod_tree, 
     assert manifest["config"]["predictor"]["backend"] == "grabcut" and manifest["synthetic"] is True
     readme = (out / "README.md").read_text()
     assert "license: mit" in readme and "This build is synthetic" in readme
-    assert {p.parent.name for p in (out / "data").rglob("*.parquet")} == {"frames-384"}
+    assert {p.parent.name for p in (out / "data").rglob("*.parquet")} == {"frames-48"}  # the square config, named after its size
 
 
 def test_sigkill_then_resume_gives_the_uninterrupted_bytes(built_zod_sam, small_zod_tree, small_build_config_file, tmp_path, capsys):
@@ -177,10 +181,10 @@ def test_verify_and_stats_commands(built_zod_sam, tmp_path, capsys):
     assert "| condition | frames |" in printed and "| all |" in printed
     assert json.loads(target.read_text())["rows"] == report["table_one"]["rows"]
     assert main(["stats", str(out), "--geometry", "frames-768"]) == 0  # default target: OUT/table_one.<geometry>.json
-    assert json.loads((out / "table_one.frames-768.json").read_text())["geometry"] == "frames-768"
+    assert json.loads((out / f"table_one.{SMALL_SHORT_SIDE}.json").read_text())["geometry"] == SMALL_SHORT_SIDE  # the short-side config
     assert main(["stats", str(out), "--config", "frames-384", "--json", str(target)]) == 0  # the old spelling still works
     assert "zod-sam stats --config is deprecated, use --geometry" in capsys.readouterr().err
-    (out / "table_one.frames-768.json").unlink()  # not an output of the build
+    (out / f"table_one.{SMALL_SHORT_SIDE}.json").unlink()  # not an output of the build
     (out / "README.md").write_text("changed\n")
     assert main(["verify", str(out)]) == 1
     assert "README.md" in capsys.readouterr().out

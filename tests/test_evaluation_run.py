@@ -9,6 +9,7 @@ import datasets
 import numpy as np
 import pytest
 
+from helpers import SMALL_SQUARE
 from zod_sam_dataset.cli import main
 from zod_sam_dataset.evaluation.predictions import PredictionsError
 from zod_sam_dataset.evaluation.run import evaluate_split, open_eval_split
@@ -84,6 +85,7 @@ def test_cli_eval_writes_the_record_and_prints_table_three(built_zod_sam, truth_
     code = main(["eval", "--dataset", str(out), "--split", SPLIT, "--predictions", str(truth_predictions[0]), "--output", str(record_path)])
     assert code == 0
     record = read_record(record_path)
+    assert record.dataset.geometry == SMALL_SQUARE  # the default --geometry frames-384 scored the folder's square config
     assert list(json.loads(record_path.read_text())) == [
         "schema_version", "protocol", "classes", "preset", "source", "dataset", "frame_selection", "groups", "overall",
         "environment",
@@ -102,12 +104,12 @@ def test_the_old_config_spellings_still_work_with_a_deprecation_warning(built_zo
     with pytest.raises(TypeError, match="got both config= and geometry="):
         evaluate_split(out, config="frames-384", geometry="frames-384", predictions=truth_predictions[0])
     with pytest.warns(DeprecationWarning, match=r"open_eval_split\(config=\.\.\.\)"):
-        assert open_eval_split(out, config="frames-384", split=SPLIT, cache_dir=cache).geometry == "frames-384"
+        assert open_eval_split(out, config="frames-384", split=SPLIT, cache_dir=cache).geometry == SMALL_SQUARE
     record_path = tmp_path / "record.json"
     argv = ["eval", "--dataset", str(out), "--split", SPLIT, "--config", "frames-384", "--predictions", str(truth_predictions[0])]
     assert main([*argv, "--output", str(record_path)]) == 0
     assert capsys.readouterr().err == "zod-sam: warning: zod-sam eval --config is deprecated, use --geometry\n"
-    assert json.loads(record_path.read_text())["dataset"]["geometry"] == "frames-384"
+    assert json.loads(record_path.read_text())["dataset"]["geometry"] == SMALL_SQUARE  # the square config, frames-96
 
 
 def _copy(folder, tmp_path):
@@ -221,3 +223,9 @@ def test_a_train_checkpoint_brings_its_mode_options_and_transforms(built_zod_sam
     assert record.groups == direct.groups and len(record.source.weights_sha256) == 64
     with pytest.raises(ModelLoadError, match="trained with mode 'rgb', not 'fusion'"):
         _evaluate(out, cache, model="clft_tiny", weights=weights, mode="fusion")
+
+
+def test_a_geometry_the_folder_lacks_is_one_line(built_zod_sam, capsys):
+    out, _ = built_zod_sam
+    assert main(["eval", "--dataset", str(out), "--geometry", "frames-500", "--predictions", str(out)]) == 2
+    assert capsys.readouterr().err == f"zod-sam: error: no geometry 'frames-500' in {out}; it has: frames-180, {SMALL_SQUARE}\n"

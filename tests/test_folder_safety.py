@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from helpers import SMALL_BUILD_CONFIG, cli, dataset_files
+from helpers import SMALL_BUILD_CONFIG, SMALL_SQUARE, cli, dataset_files
 from zod_sam_dataset.builders.build import build_zod
 from zod_sam_dataset.builders.lock import LOCK_NAME
 from zod_sam_dataset.builders.manifest import verify
@@ -33,7 +33,7 @@ from zod_sam_dataset.filetree import remove_tree, walk
 from zod_sam_dataset.hashing import sha256_file
 
 TESTS = Path(__file__).parent
-GEOMETRY = "frames-384"
+GEOMETRY = "frames-384"  # requested by its default name: the square config, named frames-<its size> in the folder
 
 
 def _error(done: subprocess.CompletedProcess) -> str:
@@ -352,7 +352,7 @@ def _socket_at(path: Path) -> None:
 
 def _special_entries(out: Path) -> list[str]:
     """A FIFO, a socket and a symlink to a device under data/ and figures/, and a listed output replaced by a FIFO."""
-    os.mkfifo(out / "data" / GEOMETRY / "pipe.parquet")
+    os.mkfifo(out / "data" / SMALL_SQUARE / "pipe.parquet")
     _socket_at(out / "figures" / "sock")
     (out / "data" / "null").symlink_to("/dev/null")
     figure = sorted((out / "figures").glob("*.png"))[0]
@@ -361,7 +361,7 @@ def _special_entries(out: Path) -> list[str]:
     return [
         f"output {figure} is a FIFO, not a regular file (not read)",
         "unlisted symlink data/null: not a regular file or folder (not read)",
-        f"unlisted FIFO data/{GEOMETRY}/pipe.parquet: not a regular file or folder (not read)",
+        f"unlisted FIFO data/{SMALL_SQUARE}/pipe.parquet: not a regular file or folder (not read)",
         "unlisted socket figures/sock: not a regular file or folder (not read)",
     ]
 

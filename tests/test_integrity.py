@@ -20,7 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from helpers import SMALL_BUILD_CONFIG, batch_records, cli, dataset_files, one_error_line, tree_files
+from helpers import SMALL_BUILD_CONFIG, SMALL_SHORT_SIDE, SMALL_SQUARE, batch_records, cli, dataset_files, one_error_line, tree_files
 from zod_sam_dataset.builders.build import build_zod
 from zod_sam_dataset.builders.lock import LOCK_NAME
 from zod_sam_dataset.builders.manifest import verify
@@ -233,9 +233,9 @@ def test_a_dataset_with_a_file_we_did_not_list_is_not_overwritten(built_zod_sam,
     root, _ = small_zod_tree
     out = tmp_path / "copy"
     shutil.copytree(reference, out)
-    (out / "data" / "frames-384" / "my-extra.parquet").write_bytes(b"mine")
+    (out / "data" / SMALL_SQUARE / "my-extra.parquet").write_bytes(b"mine")
     before = tree_files(out)
-    with pytest.raises(BuildError, match=r"holds files zod-sam did not write \(data/frames-384/my-extra.parquet\)"):
+    with pytest.raises(BuildError, match=rf"holds files zod-sam did not write \(data/{SMALL_SQUARE}/my-extra.parquet\)"):
         build_zod(out, small_build_config.model_copy(update={"split_seed": 9}), zod_root=root, overwrite=True)
     assert tree_files(out) == before
 
@@ -380,10 +380,10 @@ def test_verify_flags_an_extra_parquet_file(built_zod_sam, tmp_path):
     reference, _ = built_zod_sam
     out = tmp_path / "copy"
     shutil.copytree(reference, out)
-    shard = next((out / "data" / "frames-384").glob("train-*.parquet"))
+    shard = next((out / "data" / SMALL_SQUARE).glob("train-*.parquet"))
     shutil.copy(shard, shard.with_name("train-extra.parquet"))
     code, stdout, _ = _verify_cli(out)
-    assert (code, stdout) == (1, "unlisted file data/frames-384/train-extra.parquet: not in the manifest (not written by this build)\n")
+    assert (code, stdout) == (1, f"unlisted file data/{SMALL_SQUARE}/train-extra.parquet: not in the manifest (not written by this build)\n")
 
 
 def test_verify_flags_a_symlink_out_of_the_folder(built_zod_sam, tmp_path):
@@ -419,12 +419,12 @@ def test_verify_names_lost_outputs(built_zod_sam, tmp_path):
     reference, _ = built_zod_sam
     out = tmp_path / "copy"
     shutil.copytree(reference, out)
-    for shard in (out / "data" / "frames-768").glob("*.parquet"):
+    for shard in (out / "data" / SMALL_SHORT_SIDE).glob("*.parquet"):
         shard.unlink()
     (out / "build_report.json").unlink()
     problems = verify(out)
     assert f"missing output {out / 'build_report.json'}" in problems
-    assert sum(p.startswith(f"missing output {out / 'data' / 'frames-768'}") for p in problems) >= 1 and len(problems) >= 2
+    assert sum(p.startswith(f"missing output {out / 'data' / SMALL_SHORT_SIDE}") for p in problems) >= 1 and len(problems) >= 2
 
 
 @pytest.mark.parametrize(
@@ -457,7 +457,7 @@ def test_stats_on_an_undecodable_png_is_one_line(built_zod_sam, tmp_path):
     reference, _ = built_zod_sam
     out = tmp_path / "copy"
     shutil.copytree(reference, out)
-    shard = next((out / "data" / "frames-384").glob("train-*.parquet"))
+    shard = next((out / "data" / SMALL_SQUARE).glob("train-*.parquet"))
     table = pq.read_table(shard)
     labels = table.column("camera_label").to_pylist()
     labels[0] = {**labels[0], "bytes": b"\x89PNG\r\n\x1a\n garbage"}

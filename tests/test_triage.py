@@ -11,6 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 from scipy import stats
 
+from helpers import SMALL_SHORT_SIDE, SMALL_SQUARE
 from zod_sam_dataset.cli import main
 from zod_sam_dataset.config import ConfigError, load_config
 from zod_sam_dataset.taxonomy import LABEL_NAMES
@@ -154,7 +155,7 @@ def triaged(built_zod_sam, tmp_path_factory):
 def test_review_json_ranks_every_frame_with_every_mask(triaged):
     out, review, document = triaged
     rows = {}
-    for shard in sorted((out / "data" / "frames-768").glob("*.parquet")):
+    for shard in sorted((out / "data" / SMALL_SHORT_SIDE).glob("*.parquet")):
         split = shard.name.split("-")[0]
         for row in pq.read_table(shard, columns=["frame_id", "prompts", "unprompted"]).to_pylist():
             rows[row["frame_id"]] = (split, row["prompts"], row["unprompted"])
@@ -266,14 +267,14 @@ def test_bad_folders_are_refused_in_one_line(built_zod_sam, tmp_path, capsys):
     out, _ = built_zod_sam
     hostile = tmp_path / "hostile"
     shutil.copytree(out, hostile)
-    shard = sorted((hostile / "data" / "frames-768").glob("train-*.parquet"))[0]
+    shard = sorted((hostile / "data" / SMALL_SHORT_SIDE).glob("train-*.parquet"))[0]
     table = pq.read_table(shard)
     ids = table.column("frame_id").to_pylist()
     table = table.set_column(table.schema.get_field_index("frame_id"), "frame_id", pa.array(["../../escape"] + ids[1:]))
     pq.write_table(table, shard)
     bad_reason = tmp_path / "bad-reason"
     shutil.copytree(out, bad_reason)
-    for shard in sorted((bad_reason / "data" / "frames-768").glob("*.parquet")):
+    for shard in sorted((bad_reason / "data" / SMALL_SHORT_SIDE).glob("*.parquet")):
         table = pq.read_table(shard)
         rows = table.column("unprompted").to_pylist()
         if any(rows):
@@ -292,6 +293,7 @@ def test_bad_folders_are_refused_in_one_line(built_zod_sam, tmp_path, capsys):
         (["triage", str(out), "--output", str(tmp_path / "r")], "pass --camera-size"),  # the default ZOD camera does not fit
         (["triage", str(out), "--output", str(tmp_path / "r"), "--calibrate", str(tmp_path)], "takes no dataset folder"),
         (["triage", "--output", str(tmp_path / "r")], "name the built dataset folder"),
+        (["triage", str(out), "--geometry", "frames-500", "--output", str(tmp_path / "r")], f"no geometry 'frames-500' in {out}; it has: {SMALL_SHORT_SIDE}, {SMALL_SQUARE}"),
     ]
     for argv, message in cases:
         assert main(argv) == 2, argv
@@ -378,6 +380,7 @@ def test_card_and_stats_carry_the_quality_section(triaged, tmp_path, capsys):
     review = tmp_path / "square"
     assert main(["triage", str(out), "--geometry", "frames-384", "--split", "train", "--output", str(review), *CAMERA]) == 0
     square = json.loads((review / "review.json").read_text())
+    assert square["dataset"]["geometry"] == SMALL_SQUARE  # the default name read the folder's square config
     assert {f["split"] for f in square["frames"]} == {"train"}
     by_id = {f["frame_id"]: f["quality"] for f in document["frames"]}
     assert all(f["quality"] == pytest.approx(by_id[f["frame_id"]]) for f in square["frames"])

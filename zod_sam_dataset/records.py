@@ -52,7 +52,7 @@ class Source(_Strict):
 
 
 class DatasetRef(_Strict):
-    """The built split scored: folder, geometry (the dataset config: ``frames-384``, ``frames-768``), split,
+    """The built split scored: folder, geometry (the dataset config scored, ``frames-<size>``: ``frames-384``), split,
     target column and the folder's manifest sha256."""
 
     path: str
