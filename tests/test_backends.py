@@ -395,7 +395,7 @@ def test_an_iseauto_build_with_hq_sam_point_prompts_equals_the_refinement_of_eac
     report = build_iseauto(tmp_path / "out", config, iseauto_root=root, synthetic=True, frames=ids)
     assert report["built"] == 4 and config.refine.prompt == "point"
     source, alone = IseautoSource(root), make_predictor(predictor)  # frame by frame, encoder_batch 1
-    rows = datasets.load_dataset(str(tmp_path / "out"), "frames-384", cache_dir=str(tmp_path / "hf"))
+    rows = datasets.load_dataset(str(tmp_path / "out"), "frames-32", cache_dir=str(tmp_path / "hf"))
     changed = 0
     for split in rows:
         for row in rows[split]:

@@ -7,6 +7,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
+from helpers import SMALL_SQUARE
 from zod_sam_dataset.collate import collate_column, collate_rows
 from zod_sam_dataset.reading import with_torch_images
 
@@ -14,7 +15,7 @@ from zod_sam_dataset.reading import with_torch_images
 @pytest.fixture(scope="module")
 def rows(built_zod_sam, tmp_path_factory):
     out, _ = built_zod_sam
-    split = datasets.load_dataset(str(out), "frames-384", split="train", cache_dir=str(tmp_path_factory.mktemp("hf")))
+    split = datasets.load_dataset(str(out), SMALL_SQUARE, split="train", cache_dir=str(tmp_path_factory.mktemp("hf")))
     return with_torch_images(split)
 
 

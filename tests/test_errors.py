@@ -6,6 +6,7 @@ import logging
 
 import pytest
 
+from helpers import SMALL_SQUARE
 from zod_sam_dataset import cli
 from zod_sam_dataset.builders import commands as builders_commands
 from zod_sam_dataset.errors import UsageError, ZodSamError
@@ -123,7 +124,7 @@ def test_stats_on_a_damaged_shard_is_one_line_naming_the_shard(built_zod_sam, tm
 
     out = tmp_path / "copy"
     shutil.copytree(built_zod_sam[0], out)
-    shard = sorted((out / "data" / "frames-384").glob("*.parquet"))[0]
+    shard = sorted((out / "data" / SMALL_SQUARE).glob("*.parquet"))[0]
     table = pq.read_table(shard)
     labels = table.column("camera_label").to_pylist()
     bad = b"\x89PNG garbage" if damage == "garbage bytes" else cv2.imencode(".png", np.full((4, 4), 9, np.uint8))[1].tobytes()

@@ -225,7 +225,8 @@ def test_a_train_checkpoint_brings_its_mode_options_and_transforms(built_zod_sam
         _evaluate(out, cache, model="clft_tiny", weights=weights, mode="fusion")
 
 
-def test_a_geometry_the_folder_lacks_is_one_line(built_zod_sam, capsys):
+def test_a_geometry_the_folder_lacks_is_one_line(built_zod_sam, truth_predictions, tmp_path, capsys):
     out, _ = built_zod_sam
-    assert main(["eval", "--dataset", str(out), "--geometry", "frames-500", "--predictions", str(out)]) == 2
+    argv = ["eval", "--dataset", str(out), "--geometry", "frames-500", "--predictions", str(truth_predictions[0]), "--output", str(tmp_path / "r.json")]
+    assert main(argv) == 2 and not (tmp_path / "r.json").exists()
     assert capsys.readouterr().err == f"zod-sam: error: no geometry 'frames-500' in {out}; it has: frames-180, {SMALL_SQUARE}\n"

@@ -23,6 +23,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from helpers import SMALL_SQUARE
 from zod_sam_dataset.paths import MAX_STEM, PathEscapeError, UnsafeNameError, file_name, resolve_inside
 from zod_sam_dataset.sources.iseauto import frame_id_of_path, frame_path, parse_frame_list, split_frame_id
 from zod_sam_dataset.sources.synthetic_iseauto import write_synthetic_iseauto
@@ -252,7 +253,7 @@ def test_symlinks_inside_the_tree_and_a_symlinked_root_are_read(zod_area, tmp_pa
     mine.symlink_to(os.path.relpath(blur(ids[1]), mine.parent))
     done = area.cli("build", "zod", area.out, "--zod-root", link_root, "--frames", "all", "--config", area.config)
     assert _built_and_skipped(area, done, planned=2) == {}
-    shards = sorted((area.out / "data" / "frames-384").glob("*.parquet"))
+    shards = sorted((area.out / "data" / SMALL_SQUARE).glob("*.parquet"))
     table = pa.concat_tables(pq.read_table(shard, columns=["frame_id", "image"]) for shard in shards)
     images = dict(zip(table.column("frame_id").to_pylist(), (i["bytes"] for i in table.column("image").to_pylist())))
     assert images[ids[0]] == images[ids[1]]
@@ -446,7 +447,7 @@ def test_eval_never_reads_or_writes_a_prediction_outside_its_folder(built_zod_sa
     work (no file beside the folder), ``--predictions`` refuses without opening ``../../ESCAPED.png``."""
     area = Area(tmp_path, "dataset")
     shutil.copytree(built_zod_sam[0], area.root)
-    _rewrite_frame_id(area.root, "frames-384", "train", "../../ESCAPED")
+    _rewrite_frame_id(area.root, SMALL_SQUARE, "train", "../../ESCAPED")
     saved = area.out / "predictions"
     before = area.snapshot()
     done = area.cli("eval", "--dataset", area.root, "--split", "train", "--model", "clft_tiny", "--mode", "rgb",

@@ -276,7 +276,7 @@ def test_build_records_each_hostile_pickle_as_empty_lidar(tmp_path):
     for frame_id, name in hostile.items():
         (root / frame_path(frame_id, "pkl")).write_bytes(HOSTILE[name][0])
     config = tmp_path / "config.yaml"
-    config.write_text("geometry: {output_short_side: 32, square_size: 32}\n")
+    config.write_text("geometry: {output_short_side: 48, square_size: 32}\n")
     out = tmp_path / "out"
     argv = ["build", "iseauto", str(out), "--iseauto-root", str(root), "--frames", "all", "--predictor", "box", "--geometry", "frames-384", "--config", str(config)]
     peak_file = tmp_path / "peak"
@@ -291,7 +291,7 @@ def test_build_records_each_hostile_pickle_as_empty_lidar(tmp_path):
     for frame_id, name in hostile.items():
         (note,) = report["notes"][frame_id]
         assert note.startswith(f"LiDAR columns empty: {frame_path(frame_id, 'pkl')}: ") and HOSTILE[name][1] in note, (name, note)
-    table = pa.concat_tables(pq.read_table(p) for p in sorted((out / "data" / "frames-384").glob("*.parquet")))
+    table = pa.concat_tables(pq.read_table(p) for p in sorted((out / "data" / "frames-32").glob("*.parquet")))
     empty = dict(zip(table.column("frame_id").to_pylist(), table.column("lidar_points").is_null().to_pylist()))
     assert empty == {intact: False, **dict.fromkeys(hostile, True)}
     # the frames read the same through the source: LiDAR None with the reason, the rest of the frame intact

@@ -18,6 +18,7 @@ from huggingface_hub import CommitOperationAdd, HfApi
 from huggingface_hub.errors import HfHubHTTPError
 from safetensors.numpy import save_file
 
+from helpers import SMALL_SQUARE
 from zod_sam_dataset.cli import main
 from zod_sam_dataset.publish import PublishError, plan_push, push
 
@@ -79,7 +80,7 @@ def test_dataset_push_is_one_commit_of_the_manifest_files_then_the_version_tag(h
     for op in operations:  # every operation uploads exactly the bytes the manifest vouches for
         digest = hashlib.sha256(Path(op.path_or_fileobj).read_bytes()).hexdigest()
         assert digest == manifest["outputs"].get(op.path_in_repo, digest)
-    assert any(p.startswith("data/frames-384/") for p in manifest["outputs"]) and "README.md" in manifest["outputs"]
+    assert any(p.startswith(f"data/{SMALL_SQUARE}/") for p in manifest["outputs"]) and "README.md" in manifest["outputs"]
     assert kwargs["repo_type"] == "dataset" and kwargs["revision"] == "main"
     _, tag_args, tag_kwargs = hub.calls[2]
     assert tag_kwargs["tag"] == f"v{manifest['dataset_version']}" and tag_kwargs["revision"] == COMMIT
@@ -87,7 +88,7 @@ def test_dataset_push_is_one_commit_of_the_manifest_files_then_the_version_tag(h
 
 
 def test_a_file_that_differs_from_the_manifest_is_refused_by_name(hub, dataset):
-    shard = sorted((dataset / "data" / "frames-384").glob("*.parquet"))[0]
+    shard = sorted((dataset / "data" / SMALL_SQUARE).glob("*.parquet"))[0]
     shard.write_bytes(shard.read_bytes()[:-10])
     with pytest.raises(PublishError, match=rf"does not match its manifest.*{shard.name}"):
         plan_push(dataset, "org/zod-sam")

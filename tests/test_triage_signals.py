@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from helpers import SMALL_SHORT_SIDE
 from zod_sam_dataset.predictors.base import box_pixel_bounds
 from zod_sam_dataset.taxonomy import LABEL_NAMES
 from zod_sam_dataset.triage.signals import MIN_DEPTH_POINTS, STABILITY_OFFSET, depth_signals, geometry_signals, mask_regions
@@ -109,7 +110,7 @@ def test_builds_store_every_signal_with_each_prompt(built_zod_sam):
     from zod_sam_dataset.triage.signals import SIGNAL_FIELDS
 
     out, _ = built_zod_sam
-    split = datasets.load_dataset(str(out), "frames-768", split="train")
+    split = datasets.load_dataset(str(out), SMALL_SHORT_SIDE, split="train")
     prompts = [p for row in split for p in row["prompts"]]
     assert prompts and all(set(p) == {"box", "label", *SIGNAL_FIELDS} for p in prompts)
     # the box predictor: its mask is its box, so it fits it exactly and fills it; no SAM stability
@@ -134,7 +135,7 @@ def test_builds_store_the_unprompted_boxes_with_why(built_zod_sam, small_zod_tre
     from zod_sam_dataset.sources.zod import ZodSource
 
     out, _ = built_zod_sam
-    split = datasets.load_dataset(str(out), "frames-768", split="train")
+    split = datasets.load_dataset(str(out), SMALL_SHORT_SIDE, split="train")
     assert split.features["unprompted"].feature["reason"].names == list(DROP_REASONS)
     rules = PromptConfig()
     source = ZodSource(small_zod_tree[0], ZodSourceConfig(version="mini"))

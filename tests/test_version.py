@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from helpers import card_front_matter
+from helpers import SMALL_SQUARE, card_front_matter
 import zod_sam_dataset
 from zod_sam_dataset.cli import main
 from zod_sam_dataset.version import DatasetVersion, installed_version, package_version
@@ -75,7 +75,7 @@ def test_a_build_carries_its_version_in_card_manifest_and_builder_info(built_zod
     assert all(config["version"] == version.package for config in card["configs"])
     text = (out / "README.md").read_text(encoding="utf-8")
     assert f'revision="{version.tag}"' in text
-    builder = datasets.load_dataset_builder(str(out), "frames-384")
+    builder = datasets.load_dataset_builder(str(out), SMALL_SQUARE)
     assert str(builder.info.version) == version.package  # was 0.0.0 before versions reached the card
 
 
