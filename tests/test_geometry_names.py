@@ -74,6 +74,7 @@ def test_a_default_name_reads_the_folders_config_of_its_kind():
     assert [folder_geometry(name, built, SMALL_SIZES) for name in ("frames-384", "frames-768", "frames-96", "frames-180")] == [
         "frames-96", "frames-180", "frames-96", "frames-180"]
     assert folder_geometry("frames-384", GEOMETRIES, {"output_short_side": 768, "square_size": 384}) == "frames-384"
+    assert folder_geometry("frames-384", GEOMETRIES, SMALL_SIZES) == "frames-384"  # a folder built before names followed sizes
     with pytest.raises(GeometryError, match=r"^no geometry 'frames-768' in this dataset; it has: frames-96$"):
         folder_geometry("frames-768", ["frames-96"], SMALL_SIZES)  # the short-side config was not built
     with pytest.raises(GeometryError, match=r"^no geometry 'frames-500' in DIR; it has: frames-180, frames-96$"):

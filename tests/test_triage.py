@@ -281,6 +281,11 @@ def test_bad_folders_are_refused_in_one_line(built_zod_sam, tmp_path, capsys):
             rows = [[{**u, "reason": 99} for u in row] for row in rows]
             column = table.schema.get_field_index("unprompted")
             pq.write_table(table.set_column(column, table.schema.field(column), pa.array(rows, table.schema.field(column).type)), shard)
+    old_names = tmp_path / "old-names"  # built before the names followed the sizes: frames-768 at a 180 px short side
+    shutil.copytree(out, old_names)
+    (old_names / "data" / SMALL_SHORT_SIDE).rename(old_names / "data" / "frames-768")
+    manifest = json.loads((old_names / "manifest.json").read_text())
+    (old_names / "manifest.json").write_text(json.dumps({**manifest, "geometries": ["frames-768"]}))
     iseauto = tmp_path / "iseauto"
     iseauto.mkdir()
     (iseauto / "manifest.json").write_text(json.dumps({"dataset": "iseauto-sam", "config": {"predictor": {"backend": "grabcut"}}}))
@@ -291,6 +296,7 @@ def test_bad_folders_are_refused_in_one_line(built_zod_sam, tmp_path, capsys):
         (["triage", str(tmp_path), "--output", str(tmp_path / "r")], "no manifest.json"),
         (["triage", str(out), "--output", str(out / "review")], "inside the dataset folder"),
         (["triage", str(out), "--output", str(tmp_path / "r")], "pass --camera-size"),  # the default ZOD camera does not fit
+        (["triage", str(old_names), "--output", str(tmp_path / "r")], "pass --camera-size"),
         (["triage", str(out), "--output", str(tmp_path / "r"), "--calibrate", str(tmp_path)], "takes no dataset folder"),
         (["triage", "--output", str(tmp_path / "r")], "name the built dataset folder"),
         (["triage", str(out), "--geometry", "frames-500", "--output", str(tmp_path / "r")], f"no geometry 'frames-500' in {out}; it has: {SMALL_SHORT_SIDE}, {SMALL_SQUARE}"),

@@ -22,6 +22,8 @@ SQUARE = "square"
 KINDS: tuple[str, ...] = (SHORT_SIDE, SQUARE)
 #: The default size of each kind (:class:`..config.GeometryConfig`'s defaults).
 DEFAULT_SIZES: dict[str, int] = {SHORT_SIDE: 768, SQUARE: 384}
+#: The field of :class:`..config.GeometryConfig` that sizes each kind.
+SIZE_FIELDS: dict[str, str] = {SHORT_SIDE: "output_short_side", SQUARE: "square_size"}
 #: What a geometry name looks like: ``frames-`` and a size in pixels.
 GEOMETRY_NAME = re.compile(r"frames-(?P<size>[1-9][0-9]{0,5})")
 
@@ -57,7 +59,7 @@ def check_geometry_name(value: str) -> str:
 def geometry_names(geometry) -> dict[str, str]:
     """Kind -> name of the two geometries of a :class:`..config.GeometryConfig`:
     ``{"short-side": "frames-<output_short_side>", "square": "frames-<square_size>"}``."""
-    return {SHORT_SIDE: geometry_name(geometry.output_short_side), SQUARE: geometry_name(geometry.square_size)}
+    return {kind: geometry_name(getattr(geometry, field)) for kind, field in SIZE_FIELDS.items()}
 
 
 def geometry_kind(name: str, geometry) -> str:
@@ -93,18 +95,10 @@ def folder_geometry(name: str, geometries: Sequence[str], sizes: Mapping[str, in
     if name in geometries:
         return name
     if name in _DEFAULT_KINDS and sizes is not None:
-        real = geometry_names(_Sizes(sizes))[_DEFAULT_KINDS[name]]
+        real = geometry_name(sizes[SIZE_FIELDS[_DEFAULT_KINDS[name]]])
         if real in geometries:
             return real
     raise GeometryError(f"no geometry {name!r} in {where}; it has: {', '.join(geometries) or 'none'}")
-
-
-class _Sizes:
-    """A manifest's ``config.geometry`` mapping read as a :class:`..config.GeometryConfig` (its two sizes)."""
-
-    def __init__(self, sizes: Mapping[str, int]):
-        self.output_short_side = int(sizes["output_short_side"])
-        self.square_size = int(sizes["square_size"])
 
 
 def dataset_geometry(root: str | Path, name: str) -> str:
@@ -115,7 +109,7 @@ def dataset_geometry(root: str | Path, name: str) -> str:
         manifest = json.loads((Path(root) / "manifest.json").read_text(encoding="utf-8"))
         geometries = [str(g) for g in manifest["geometries"]]
         sizes = manifest["config"]["geometry"]
-        sizes = sizes if isinstance(sizes, Mapping) and {"output_short_side", "square_size"} <= sizes.keys() else None
+        sizes = sizes if isinstance(sizes, Mapping) and all(isinstance(sizes.get(f), int) for f in SIZE_FIELDS.values()) else None
     except (OSError, ValueError, KeyError, TypeError):
         return name
     return folder_geometry(name, geometries, sizes, str(root))

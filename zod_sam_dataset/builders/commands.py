@@ -275,8 +275,8 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 def cmd_stats(args: argparse.Namespace) -> int:
     from ..atomic import write_atomic
-    from .manifest import dump_json
     from ..geometry_names import dataset_geometry
+    from .manifest import dump_json
     from .recipes import dataset_of
 
     geometry = dataset_geometry(args.out, args.geometry)  # a default name: the folder's config of its kind

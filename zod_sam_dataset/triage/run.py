@@ -16,7 +16,8 @@ import yaml
 from ..atomic import write_atomic
 from ..builders.manifest import dump_json
 from ..geometry import output_size
-from ..geometry_names import geometry_name
+from ..config import GeometryConfig
+from ..geometry_names import SHORT_SIDE, geometry_kind
 from ..png import PngError, decode_png
 from .config import TriageConfig
 from .page import render_page, thumbnail
@@ -28,13 +29,13 @@ THUMBNAILS = "thumbnails"
 _THUMBNAIL_NAME = re.compile(r"[0-9]{6}\.jpg")
 
 
-def _check_camera_size(image_cell: dict, camera_size: tuple[int, int], geometry: str, short_side: int | None, frame_id: str) -> None:
-    """Refuse a ``camera_size`` whose short-side output size (``geometry`` ``frames-<short_side>``) is not
-    the row's (the boxes would be drawn off)."""
-    if short_side is None or geometry != geometry_name(short_side):
+def _check_camera_size(image_cell: dict, camera_size: tuple[int, int], geometry: str, built: GeometryConfig | None, frame_id: str) -> None:
+    """Refuse a ``camera_size`` whose output size is not the row's (the boxes would be drawn off), in the
+    short-side config ``geometry`` of a build of geometry ``built`` (None when unknown: not checked)."""
+    if built is None or geometry_kind(geometry, built) != SHORT_SIDE:
         return
     image = decode_png(image_cell and image_cell.get("bytes"))
-    expected = output_size(*camera_size, short_side)
+    expected = output_size(*camera_size, built.output_short_side)
     if (image.shape[1], image.shape[0]) != expected:
         raise TriageError(
             f"frame {frame_id}: its image is {image.shape[1]}x{image.shape[0]}, but a {camera_size[0]}x{camera_size[1]} camera "
@@ -63,13 +64,13 @@ def triage_folder(
     review_dir = Path(review_dir)
     if review_dir.resolve() == dataset.root.resolve() or dataset.root.resolve() in review_dir.resolve().parents:
         raise TriageError(f"--output {review_dir} lies inside the dataset folder {dataset.root}: choose a folder outside it")
-    manifest_geometry = _short_side(dataset.root)
+    built_geometry = _built_geometry(dataset.root)
     thumbnails = review_dir / THUMBNAILS
     written: set[str] = set()
 
     def draw(frame_id: str, row: dict) -> None:
         if not written:
-            _check_camera_size(row["image"], camera_size, dataset.geometry, manifest_geometry, frame_id)
+            _check_camera_size(row["image"], camera_size, dataset.geometry, built_geometry, frame_id)
         try:
             data = thumbnail(row["image"], row["sam_label"])
         except PngError as error:
@@ -92,12 +93,13 @@ def triage_folder(
     return document
 
 
-def _short_side(root: Path) -> int | None:
+def _built_geometry(root: Path) -> GeometryConfig | None:
+    """The geometry config of the build in ``root`` (its manifest's), None when unreadable."""
     import json
 
     try:
-        return int(json.loads((root / "manifest.json").read_text(encoding="utf-8"))["config"]["geometry"]["output_short_side"])
-    except (OSError, ValueError, KeyError, TypeError):
+        return GeometryConfig.model_validate(json.loads((root / "manifest.json").read_text(encoding="utf-8"))["config"]["geometry"])
+    except (OSError, ValueError, KeyError, TypeError):  # pydantic's ValidationError is a ValueError
         return None
 
 
