@@ -297,8 +297,8 @@ def warn_if_costly(predictor: SamPredictorConfig | GrabCutPredictorConfig | BoxP
 class GeometryConfig(StrictModel):
     """Output geometry (docs/method.md section 5)."""
 
-    output_short_side: int = Field(768, ge=8, le=MAX_OUTPUT_SIDE, description="frames-768: short side, aspect kept")
-    square_size: int = Field(384, ge=8, le=MAX_OUTPUT_SIDE, description="frames-384: squashed square side")
+    output_short_side: int = Field(768, ge=8, le=MAX_OUTPUT_SIDE, description="short side of the short-side config (frames-<short side>), aspect kept")
+    square_size: int = Field(384, ge=8, le=MAX_OUTPUT_SIDE, description="side of the squashed square config (frames-<square>)")
 
 
 class FusionConfig(StrictModel):
