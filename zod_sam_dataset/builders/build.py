@@ -45,21 +45,9 @@ def build_zod(
     """Build ZOD-SAM from ``zod_root`` into ``out``: :func:`.run.run_build` of :data:`.zod_recipe.ZOD_SAM`;
     returns the build report (None for a shard build).
 
-    ``out`` is locked for the whole build (:mod:`.lock`) and must be empty or hold only what zod-sam
-    writes (:mod:`.output`); a finished dataset there is replaced only at the end, by a folder swap.
-
     Args:
         frames: ``"curated"``, a list of frame ids, or None for every frame of the tree.
-        geometries: configs to write.
-        synthetic: the tree is the embedded synthetic default (recorded in the card and license); a tree
-            written by ``zod-sam synth`` is recognised by its marker (:mod:`..sources.synthetic.marker`).
-        num_proc: worker processes, each with its own predictor.
-        shard: ``(index, count)``: build only that slice of the frame batches, for ``merge_shards``.
-        resume: continue an interrupted build of the same plan.
-        overwrite: replace the dataset or unfinished build ``out`` holds.
-        progress: ``progress(total_frames)`` returns the per-batch callback ``update(frames_done)``.
-        workers: :class:`.work.BuildWorkers` the caller has already entered (the CLI starts them before
-            importing this module); None starts ``num_proc`` workers here.
+        Others as :func:`.run.run_build`.
 
     Raises:
         BuildError: bad or locked output folder, incompatible plan, frames not in the tree, bad shard
