@@ -1,4 +1,5 @@
-"""The README's reading examples run as written on a build in ``out/zod-sam`` (here: the small session build)."""
+"""The README's reading examples run as written on a build in ``out/zod-sam`` (here: the small session build,
+whose configs are named after its smaller sizes: the examples' default names are read as those)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import os
 import re
 import subprocess
 import sys
-from helpers import CHECKOUT, require_checkout
+from helpers import CHECKOUT, SMALL_SHORT_SIDE, SMALL_SQUARE, require_checkout
 
 require_checkout("README.md")
 README = CHECKOUT / "README.md"
@@ -27,6 +28,9 @@ def test_reading_examples_run_as_written(built_zod_sam, tmp_path):
     blocks = [block for heading in SECTIONS for block in section_code(text, heading)]
     assert len(blocks) >= 4  # load_dataset, label info, with_torch_images + collate, streaming
     script = "\n".join(blocks)
+    # load_dataset reads Parquet folders by their real names (only zod-sam's own readers map the default
+    # names to a folder's configs): the default build's names stand for the small build's here
+    script = script.replace('"frames-384"', f'"{SMALL_SQUARE}"').replace('"frames-768"', f'"{SMALL_SHORT_SIDE}"')
     for needed in ("load_dataset(", "with_torch_images(", "collate_fn=collate_rows", "streaming=True", "label_info()"):
         assert needed in script, needed
     (tmp_path / "out").mkdir()
