@@ -8,7 +8,8 @@ import pytest
 from helpers import SMALL_SHORT_SIDE
 from zod_sam_dataset.predictors.base import box_pixel_bounds
 from zod_sam_dataset.taxonomy import LABEL_NAMES
-from zod_sam_dataset.triage.signals import MIN_DEPTH_POINTS, STABILITY_OFFSET, depth_signals, geometry_signals, mask_regions
+from zod_sam_dataset.predictors.base import STABILITY_OFFSET
+from zod_sam_dataset.triage.signals import MIN_DEPTH_POINTS, depth_signals, geometry_signals, mask_regions
 
 
 def random_masks(rng, count=12, size=(96, 64)):

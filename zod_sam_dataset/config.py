@@ -293,7 +293,6 @@ def warn_if_costly(predictor: SamPredictorConfig | GrabCutPredictorConfig | BoxP
     return factor
 
 
-
 class GeometryConfig(StrictModel):
     """Output geometry (docs/method.md section 5)."""
 

@@ -16,6 +16,9 @@ import numpy as np
 
 from .. import geometry
 
+#: SAM stability: the mask thresholded at ``mask_threshold`` +- this many logits (SAM's own default, ``stability_score_offset``).
+STABILITY_OFFSET = 1.0
+
 
 @dataclass(frozen=True)
 class MaskPrediction:
@@ -25,7 +28,7 @@ class MaskPrediction:
         masks: (N, h, w) bool, at the working resolution (h, w).
         scores: (N,) float32, one quality score per prompt (meaning depends on the backend).
         stability: (N,) float32 SAM stability score per prompt (IoU of the masks thresholded at
-            ``mask_threshold`` +- an offset, from the same logits; NaN for an empty mask), or None for
+            ``mask_threshold`` +- :data:`STABILITY_OFFSET`, from the same logits; NaN for an empty mask), or None for
             backends without logits (docs/method.md section 11).
     """
 

@@ -31,8 +31,7 @@ from segment_anything.utils.amg import calculate_stability_score
 from torch import nn
 
 from ..config import SamFamilyConfig
-from .base import MaskPrediction, empty_prediction, to_working_frame
-from ..triage.signals import STABILITY_OFFSET
+from .base import STABILITY_OFFSET, MaskPrediction, empty_prediction, to_working_frame
 from .checkpoints import CheckpointNotFoundError, load_model
 from .fast_encoder import use_fast_attention
 

@@ -24,8 +24,6 @@ import numpy as np
 
 #: Fewer LiDAR points than this on a mask leave its ``depth_spread`` undefined (null).
 MIN_DEPTH_POINTS = 8
-#: SAM stability: the mask thresholded at ``mask_threshold`` +- this many logits (SAM's own default, ``stability_score_offset``).
-STABILITY_OFFSET = 1.0
 #: The fields a ``prompts`` record carries besides ``box`` and ``label``, in record order.
 SIGNAL_FIELDS: tuple[str, ...] = ("score", "stability", "box_fit", "fill", "visible", "depth_spread", "depth_points")
 #: Fields a dataset built before the signals existed lets the triage recompute (from boxes, labels, label map, points).
