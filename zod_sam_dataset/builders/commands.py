@@ -188,9 +188,10 @@ def cmd_build_zod(args: argparse.Namespace) -> int:
     from .work import BuildWorkers  # light: the workers start while the heavy modules below import
 
     with BuildWorkers(args.num_proc, uses_torch=config.predictor.backend in MODEL_BACKENDS) as workers:
-        from .build import build_zod, embedded_zod_root  # heavy: only once the input is checked
+        from .build import build_zod  # heavy: only once the input is checked
+        from .zod_recipe import ZOD_SAM
 
-        zod_root = embedded_zod_root() if synthetic else Path(args.zod_root)
+        zod_root = ZOD_SAM.embedded_root() if synthetic else Path(args.zod_root)
         report = build_zod(args.out, config, zod_root=zod_root, frames=frames, synthetic=synthetic, **_run_options(args, workers))
     return _finish_build(args, report)
 
@@ -203,12 +204,12 @@ def cmd_build_iseauto(args: argparse.Namespace) -> int:
     from .work import BuildWorkers  # light: the workers start while the heavy modules below import
 
     with BuildWorkers(args.num_proc, uses_torch=config.predictor.backend in MODEL_BACKENDS) as workers:
-        from .iseauto_sam import build_iseauto, embedded_iseauto_root, frames_of_argument
+        from .iseauto_sam import ISEAUTO_SAM, build_iseauto, frames_of_argument
 
         report = build_iseauto(
             args.out,
             config,
-            iseauto_root=embedded_iseauto_root() if synthetic else Path(args.iseauto_root),
+            iseauto_root=ISEAUTO_SAM.embedded_root() if synthetic else Path(args.iseauto_root),
             frames=frames_of_argument(args.frames, synthetic),
             synthetic=synthetic,
             **_run_options(args, workers),
